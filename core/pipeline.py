@@ -19,7 +19,7 @@ from .errors import MocapError
 from .joints_io import JOINTS, read_joints_csv
 from .report_images import contact_sheet, save_png
 
-__all__ = ["run_demo", "StageLog", "draw_skeleton", "processing_rig", "read_frame", "background_models",
+__all__ = ["run_demo", "PreparedTake", "FrameResult", "prepare_take", "frame_stages", "StageLog", "draw_skeleton", "processing_rig", "read_frame", "background_models",
            "draw_voxels", "ground_truth_voxels", "label_iou"]
 
 #: Bones drawn between joint centres (indices into JOINTS).
@@ -197,6 +197,81 @@ def label_iou(mask: np.ndarray, labels: np.ndarray) -> float:
     gt = labels > 0
     union = np.count_nonzero(mask | gt)
     return float(np.count_nonzero(mask & gt) / union) if union else 1.0
+
+
+@dataclass
+class PreparedTake:
+    """What every per-frame stage of one take needs, built once (the expensive parts are
+    the hull's look-up tables and the background models)."""
+
+    take: object            # core.take.Take
+    config: Config
+    rig: object             # the rig at the processing scale (``[take] image_scale``)
+    models: list            # one silhouettes.BackgroundModel per camera
+    background: str         # how the background models were made (one line)
+    carver: object          # visual_hull.HullCarver
+    frames: list            # the frame numbers ``[take] start/stop`` select
+
+    @property
+    def scale(self) -> float:
+        return self.config.take.image_scale
+
+
+def prepare_take(take_path, config: Config | None = None, *, background_from=(), take=None) -> PreparedTake:
+    """Open a take (or use ``take``), build its background models and hull tables."""
+    from .take import open_take
+    from .visual_hull import HullCarver
+
+    cfg = config or load_config()
+    take = take if take is not None else open_take(take_path, truncate=cfg.take.truncate)
+    stop = take.frame_count if cfg.take.stop < 0 else min(cfg.take.stop, take.frame_count)
+    if cfg.take.start >= stop:
+        raise MocapError(f"{take.path}: [take] start={cfg.take.start} leaves no frames (the take has {take.frame_count})")
+    extra = [open_take(p, truncate=cfg.take.truncate) for p in background_from]
+    try:
+        models, how = background_models(take, cfg, extra_takes=extra, scale=cfg.take.image_scale)
+    finally:
+        for t in extra:
+            t.close()
+    rig = processing_rig(take, cfg.take.image_scale)
+    carver = HullCarver.from_config(rig, cfg.visual_hull)
+    return PreparedTake(take, cfg, rig, models, how, carver, list(range(cfg.take.start, stop)))
+
+
+@dataclass
+class FrameResult:
+    """One frame through silhouettes, the visual hull and (optionally) bottom-up."""
+
+    frame: int
+    images: list            # BGR images at the processing scale, one per camera
+    masks: list             # bool masks, one per camera
+    voxels: object          # voxels.Voxels (world metres)
+    missing: tuple          # cameras whose mask was degenerate this frame
+    bottom_up: object = None  # bottomup.BottomUpResult, or None (not run / empty hull)
+    seconds: dict = field(default_factory=dict)  # "silhouettes", "hull", "bottom_up"
+
+
+def frame_stages(prep: PreparedTake, frames=None, *, bottom_up: bool = True, previous=None):
+    """Yield a :class:`FrameResult` per frame (``frames``: default the take's selection),
+    in order; bottom-up results are chained frame to frame (warm start, consistent labels)."""
+    from .bottomup import bottom_up as run_bottom_up
+    from .silhouettes import segment_frames
+
+    prev = previous
+    for f in (prep.frames if frames is None else frames):
+        imgs = read_frame(prep.take, f, prep.scale)
+        t0 = time.perf_counter()
+        res = segment_frames(prep.models, imgs)
+        t1 = time.perf_counter()
+        hull = prep.carver.carve_frame(res.masks, allow_empty=True)
+        t2 = time.perf_counter()
+        bu = None
+        if bottom_up and hull.voxels.count:
+            bu = run_bottom_up(hull.voxels, config=prep.config.bottom_up, previous=prev)
+            prev = bu
+        t3 = time.perf_counter()
+        yield FrameResult(f, imgs, list(res.masks), hull.voxels, tuple(hull.missing), bu,
+                          {"silhouettes": t1 - t0, "hull": t2 - t1, "bottom_up": t3 - t2})
 
 
 def run_demo(take_path, out_dir, config: Config | None = None, progress: bool = True,
