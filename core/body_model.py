@@ -1176,13 +1176,18 @@ class BodyModel:
             data = json.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise BodyModelError(f"body model file {path} does not exist") from None
-        except json.JSONDecodeError as exc:
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise BodyModelError(f"body model file {path} is not valid JSON ({exc}); "
                                  "write it with BodyModel.save_json") from None
+        except OSError as exc:
+            raise BodyModelError(f"body model file {path} cannot be read ({exc})") from None
         try:
             return cls.from_dict(data)
         except BodyModelError as exc:
             raise BodyModelError(f"body model file {path}: {exc}") from None
+        except (TypeError, ValueError, KeyError, IndexError, AttributeError, OverflowError) as exc:
+            raise BodyModelError(f"body model file {path}: malformed ({type(exc).__name__}: {exc}); "
+                                 "write it with BodyModel.save_json") from None
 
 
 # --------------------------------------------------------------------------------------

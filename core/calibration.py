@@ -350,7 +350,8 @@ def read_qca(path) -> Rig:
             ("focalLengthU", "focalLengthV", "centerPointU", "centerPointV",
              "radialDistortion1", "radialDistortion2", "tangentalDistortion1",
              "tangentalDistortion2"))
-        k3 = float(intr.get("radialDistortion3", "0") or 0)
+        k3 = (_qca_floats(path, name, intr, "intrinsic", ("radialDistortion3",))[0]
+              if intr.get("radialDistortion3") else 0.0)
         s = _PX_PER_QUALISYS_UNIT
         K = np.array([[fu / s, 0.0, cu / s - left], [0.0, fv / s, cv / s - top], [0.0, 0.0, 1.0]])
         dist = [k1 / s, k2 / s, p1 / s, p2 / s] + ([k3 / s] if k3 != 0 else [])
@@ -384,12 +385,34 @@ def _open_storage(path: Path) -> tuple[dict[str, Any], Any]:
         raise _fail(path, f"is not a valid OpenCV FileStorage file: {msg}") from None
     if not fs.isOpened():
         raise _fail(path, "OpenCV could not open it as a FileStorage file")
-    root = fs.root()
-    return {k: root.getNode(k) for k in root.keys()}, fs
+    try:
+        root = fs.root()
+        if not root.isMap():
+            raise _fail(path, "holds no named entries (its top level is not a map); expected an "
+                              "OpenCV FileStorage calibration with camera_matrix / K_<name> ... keys")
+        return {k: root.getNode(k) for k in root.keys()}, fs
+    except (cv2.error, UnicodeDecodeError) as exc:
+        fs.release()
+        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+        raise _fail(path, f"is not a valid OpenCV FileStorage file: {msg.strip()}") from None
+    except CalibrationError:
+        fs.release()
+        raise
 
 
 def _node_value(path, cam, key, node):
     """A FileNode -> float ndarray (matrices, sequences, numbers) or str."""
+    import cv2
+
+    try:
+        return _node_value_raw(path, cam, key, node)
+    except (cv2.error, UnicodeDecodeError) as exc:  # e.g. an opencv-matrix lacking rows / cols
+        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+        raise _fail(path, f"'{key}' is malformed (OpenCV: {msg.strip()}); an opencv-matrix needs "
+                          f"rows, cols, dt and data", cam) from None
+
+
+def _node_value_raw(path, cam, key, node):
     if node is None or node.isNone():
         return None
     if node.isString():

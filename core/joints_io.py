@@ -19,7 +19,11 @@ import numpy as np
 
 from .errors import MocapError
 
-__all__ = ["JOINTS", "write_joints_csv", "read_joints_csv", "write_trc", "read_trc", "atomic_write_text"]
+__all__ = ["JointsFileError", "JOINTS", "write_joints_csv", "read_joints_csv", "write_trc", "read_trc", "atomic_write_text"]
+
+class JointsFileError(MocapError):
+    """A joints.csv / .trc file cannot be read."""
+
 
 #: Joint names in the order of every (F, 15, 3) joint array (DESIGN.md).
 JOINTS = ("pelvis", "neck", "head", "r_shoulder", "r_elbow", "r_wrist", "l_shoulder", "l_elbow",
@@ -66,28 +70,57 @@ def write_joints_csv(path, frames, joints_fj3, names=JOINTS) -> Path:
 
 
 def read_joints_csv(path, names=JOINTS) -> tuple[np.ndarray, np.ndarray]:
-    """Read a ``joints.csv`` -> (frames (F,), joints (F, J, 3)) with NaN for missing."""
+    """Read a ``joints.csv`` -> (frames (F,), joints (F, J, 3)) with NaN for missing.
+
+    Rows naming an unknown joint are ignored; empty coordinates mean missing.  Raises
+    :class:`JointsFileError` (naming the file and the line) for anything else: not a CSV
+    with the header ``frame,joint,x,y,z``, a frame that is not a whole number, a
+    coordinate that is not a number, a row with too few fields.
+    """
     path = Path(path)
     try:
-        with open(path, newline="") as f:
+        with open(path, newline="", encoding="utf-8") as f:
             rows = list(csv.DictReader(f))
-    except OSError as exc:
-        raise MocapError(f"cannot read joints file {path}: {exc.strerror or exc}") from None
+    except FileNotFoundError:
+        raise JointsFileError(f"{path}: joints file not found") from None
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise JointsFileError(f"{path}: cannot read the joints file ({exc}); expected a UTF-8 CSV "
+                              f"with the header 'frame,joint,x,y,z'") from None
     if not rows or not {"frame", "joint", "x", "y", "z"} <= set(rows[0]):
-        raise MocapError(f"{path}: expected a header 'frame,joint,x,y,z' and at least one row")
+        raise JointsFileError(f"{path}: expected a header 'frame,joint,x,y,z' and at least one row")
     index = {n: i for i, n in enumerate(names)}
-    frames = sorted({int(float(r["frame"])) for r in rows})
-    fpos = {fr: i for i, fr in enumerate(frames)}
-    J = np.full((len(frames), len(names), 3), np.nan)
-    for r in rows:
-        j = index.get(r["joint"].strip())
+    parsed, seen = [], set()
+    for line, r in enumerate(rows, start=2):
+        fr, joint = r.get("frame"), r.get("joint")
+        if fr is None or joint is None or any(r.get(c) is None for c in "xyz"):
+            raise JointsFileError(f"{path}: line {line} has fewer than 5 fields (frame,joint,x,y,z)")
+        try:
+            fv = float(fr)
+        except ValueError:
+            raise JointsFileError(f"{path}: line {line}: frame {fr!r} is not a number") from None
+        if not math.isfinite(fv) or fv != int(fv) or not 0 <= fv < 2 ** 62:
+            raise JointsFileError(f"{path}: line {line}: frame {fr!r} is not a whole number >= 0")
+        seen.add(int(fv))
+        j = index.get(joint.strip())
         if j is None:
             continue
-        try:
-            J[fpos[int(float(r["frame"]))], j] = [float(r[c]) for c in "xyz"]
-        except (TypeError, ValueError):
-            pass  # empty coordinates: missing
-    return np.array(frames), J
+        vals = [r[c].strip() for c in "xyz"]
+        if all(v == "" for v in vals):
+            xyz = None
+        else:
+            try:
+                xyz = [float(v) for v in vals]
+            except ValueError:
+                raise JointsFileError(f"{path}: line {line}: coordinates {vals} are not numbers "
+                                      f"(leave all three empty for a missing joint)") from None
+        parsed.append((int(fv), j, xyz))
+    frames = sorted(seen)
+    fpos = {fr: i for i, fr in enumerate(frames)}
+    J = np.full((len(frames), len(names), 3), np.nan)
+    for fr, j, xyz in parsed:
+        if xyz is not None:
+            J[fpos[fr], j] = xyz
+    return np.array(frames, dtype=np.int64), J
 
 
 _ZUP_TO_TRC = np.array([[0, 1, 0], [0, 0, 1], [1, 0, 0]], dtype=np.float64)
@@ -118,16 +151,57 @@ def write_trc(path, frames, joints_fj3, fps: float, names=JOINTS) -> Path:
 
 
 def read_trc(path) -> tuple[list[str], np.ndarray, np.ndarray, float]:
-    """Read a ``.trc`` written by :func:`write_trc` -> (names, frames, joints Z-up, fps)."""
-    lines = Path(path).read_text().splitlines()
-    fps = float(lines[2].split("\t")[0])
+    """Read a ``.trc`` written by :func:`write_trc` -> (names, frames, joints Z-up, fps).
+
+    Raises :class:`JointsFileError` (naming the file and the line) for a file that is not
+    such a ``.trc``: a missing header line, a bad frame rate, a row of the wrong length or
+    with values that are not numbers.
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except FileNotFoundError:
+        raise JointsFileError(f"{path}: TRC file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise JointsFileError(f"{path}: cannot read the TRC file ({exc})") from None
+    if len(lines) < 5 or not lines[0].startswith("PathFileType") or not lines[3].startswith("Frame#"):
+        raise JointsFileError(f"{path}: not a TRC file (expected 'PathFileType' on line 1, the rates "
+                              f"on line 3 and 'Frame#' on line 4, as write_trc and OpenSim write)")
+    try:
+        fps = float(lines[2].split("\t")[0])
+    except ValueError:
+        raise JointsFileError(f"{path}: line 3: the data rate {lines[2].split(chr(9))[0]!r} is not a number") from None
+    if not (math.isfinite(fps) and fps > 0):
+        raise JointsFileError(f"{path}: line 3: the data rate must be a positive number, got {fps}")
     names = [n for n in lines[3].split("\t")[2:] if n]
+    if not names:
+        raise JointsFileError(f"{path}: line 4 names no marker")
     frames, data = [], []
-    for ln in lines[6:]:
+    width = 3 * len(names)
+    for no, ln in enumerate(lines[5:], start=6):
         if not ln.strip():
             continue
         parts = ln.split("\t")
-        frames.append(int(parts[0]) - 1)
-        data.append([float(v) if v else np.nan for v in parts[2:2 + 3 * len(names)]])
-    Y = np.array(data).reshape(len(frames), len(names), 3)
-    return names, np.array(frames), Y @ _ZUP_TO_TRC, fps
+        vals = parts[2:2 + width]
+        if len(parts) < 2 or len(vals) < width:
+            raise JointsFileError(f"{path}: line {no} has {max(len(parts) - 2, 0)} coordinates, expected "
+                                  f"{width} ({len(names)} markers x 3)")
+        try:
+            fr = int(parts[0])
+            if not 1 <= fr < 2 ** 62:
+                raise ValueError(fr)
+            row = [float(v) if v.strip() else np.nan for v in vals]
+        except ValueError:
+            raise JointsFileError(f"{path}: line {no}: the frame number or a coordinate is not a number") from None
+        frames.append(fr - 1)
+        data.append(row)
+    head = lines[2].split("\t")
+    try:
+        declared = int(head[2]) if len(head) > 2 and head[2].strip() else None
+    except ValueError:
+        declared = None
+    if declared is not None and declared != len(frames):
+        raise JointsFileError(f"{path}: line 3 says {declared} frames but the file holds {len(frames)}; "
+                              f"the file is truncated or was edited: write it again")
+    Y = np.array(data, dtype=np.float64).reshape(len(frames), len(names), 3)
+    return names, np.array(frames, dtype=np.int64), Y @ _ZUP_TO_TRC, fps

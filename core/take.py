@@ -25,6 +25,14 @@ grid's origin, K and the principal point are unchanged; only the image bounds sh
 
 Every problem found is a :class:`~.errors.TakeError` naming the file and what to do
 (calibration problems propagate as :class:`~.errors.CalibrationError`).
+
+A video that is truncated or corrupt part-way opens normally (its header is intact); the
+frame that cannot be decoded raises a :class:`~.errors.TakeError` naming the file, the
+camera and the frame, and later frames are still readable by :meth:`Take.frame` (it seeks
+past the damage).  Runs do not stop there: :func:`mocap.core.batch.process_frames` marks
+such frames ``failed`` with that message, processes the others, and the take is reported
+``partial`` (non-zero exit from the CLI) with its outputs written.  Frames that decode to
+garbage without an error (MJPEG error concealment) cannot be told from real ones here.
 """
 from __future__ import annotations
 
@@ -106,6 +114,9 @@ def _image_size(path: Path) -> tuple[int, int] | None:
 def _read_image(path: Path, what: str) -> np.ndarray:
     import cv2
 
+    if _png_header_damaged(path):
+        raise TakeError(f"{path}: cannot read {what}: the PNG header is damaged (truncated or "
+                        f"corrupt file); replace the file")
     img = cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     if img is None:
         raise TakeError(f"{path}: cannot read {what} (missing, corrupt or not an image); "
@@ -113,7 +124,26 @@ def _read_image(path: Path, what: str) -> np.ndarray:
     return img
 
 
+def _png_header_damaged(path: Path) -> bool:
+    """True for a file that starts like a PNG but whose IHDR chunk (length, type, CRC) is
+    damaged: OpenCV can spend seconds and gigabytes on such a file before giving up."""
+    import zlib
+
+    try:
+        with open(path, "rb") as f:
+            head = f.read(33)
+    except OSError:
+        return False
+    if head[:8] != b"\x89PNG\r\n\x1a\n":
+        return False
+    return (len(head) < 33 or head[8:16] != b"\x00\x00\x00\rIHDR"
+            or zlib.crc32(head[12:29]) != struct.unpack(">I", head[29:33])[0])
+
+
 def _header_size(path: Path, what: str) -> tuple[int, int]:
+    if _png_header_damaged(path):
+        raise TakeError(f"{path}: cannot read {what}: the PNG header is damaged (truncated or "
+                        f"corrupt file); replace the file")
     size = _image_size(path)
     if size is None:  # unusual header: decode once
         img = _read_image(path, what)
@@ -189,10 +219,11 @@ class _VideoReader:
         ok, img = self.cap.read() if self.pos == i else (False, None)
         if not ok or img is None:
             self.pos = -1 << 30  # force a seek next time
-            raise TakeError(f"{self.src.path}: could not decode frame {i} (the header says "
-                            f"{self.src.frame_count} frames); the video may be truncated or "
-                            f"corrupt: re-encode it, or open the take with truncate=True after "
-                            f"trimming")
+            raise TakeError(f"{self.src.path}: camera '{self.src.path.stem}': could not decode frame {i} "
+                            f"(the header says {self.src.frame_count} frames); the video is truncated "
+                            f"or corrupt there: re-encode it from the camera's original (e.g. ffmpeg "
+                            f"-i IN -c:v libx264 OUT.mp4), or process only the frames before it "
+                            f"(--set take.stop={i})")
         self.pos = i + 1
         return _check_shape(img, self.src.size, self.src.path, i)
 
