@@ -654,6 +654,16 @@ def _lobpcg(L, Mdiag, X0, precond, tol, maxiter, k=None, min_iter=0):
 
     X = deflate(np.asarray(X0, dtype=np.float64))
     X, AX = _svqb(X, L @ X, Mdiag)
+    if X.shape[1] < m:
+        # a warm start (or cascade) with near-dependent columns: refill the block with
+        # random directions so that m Ritz pairs exist (seeded: results stay reproducible)
+        fill = deflate(np.random.default_rng(m).standard_normal((n, m - X.shape[1])))
+        X = np.concatenate([X, fill], axis=1)
+        X, AX = _svqb(X, L @ X, Mdiag)
+        if X.shape[1] < k:
+            raise EigenmapError(f"the eigen-solver's start block collapsed to {X.shape[1]} of {k} "
+                                "independent vectors (a degenerate voxel graph)")
+    m = X.shape[1]
     H = X.T @ AX
     lam, C = np.linalg.eigh(0.5 * (H + H.T))
     X, AX = X @ C, AX @ C
@@ -682,6 +692,9 @@ def _lobpcg(L, Mdiag, X0, precond, tol, maxiter, k=None, min_iter=0):
             S, AS = _svqb(S, AS, Mdiag)
             H = S.T @ AS
             w, C = np.linalg.eigh(0.5 * (H + H.T))
+        if C.shape[1] < m:
+            raise EigenmapError(f"the eigen-solver's search space collapsed to {C.shape[1]} of {m} "
+                                "independent vectors (a degenerate voxel graph)")
         C = C[:, :m]
         p = S.shape[1]
         # one product for the new X and L X (few large BLAS calls: cheaper when threaded)

@@ -1,0 +1,285 @@
+"""Which part of a frame's visual hull is the subject, and how well a model explains a mask.
+
+The visual hull of a real take holds every person in the capture volume (the Pose2Sim
+demo's Trial_2 has a second person walking around the subject) and stray blobs.  The
+paper tracks one subject; this module picks it out after carving:
+
+* the hull's 26-connected components are labelled;
+* "person-sized" components have at least ``min_person_m3`` of volume and a vertical
+  extent of at least ``min_person_height_m``;
+* the subject is the component that continues the previous frame's subject (most shared
+  voxels, else the nearest centroid), or at the start the person-sized component nearest
+  the capture volume's centre (``centre_xy``);
+* small components within ``attach_m`` of it are kept with it (a hand the hull carved off
+  the arm), other persons are dropped;
+* **touching**: another person-sized component comes within ``touch_m`` of the subject,
+  or the subject's component grew beyond ``merge_ratio`` times the previous subject (two
+  people touching are one component).  In the second case the subject's voxels are cut to
+  those within ``follow_m`` of the previous subject, and the frame is flagged: the tracker
+  should lower its confidence or skip the correction step there.
+
+Also here, for the quantitative checks that need no ground truth:
+:func:`silhouette_model_iou` (a mask against a rendered model label image) and
+:func:`hull_mask` / :func:`hull_silhouette_iou` (the hull projected into a camera against
+its mask).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .voxels import Voxels
+
+__all__ = ["SubjectSelection", "select_subject", "silhouette_model_iou", "hull_mask",
+           "hull_silhouette_iou", "label_components"]
+
+_STRUCT_26 = np.ones((3, 3, 3), dtype=bool)
+
+
+@dataclass(frozen=True, eq=False)
+class SubjectSelection:
+    """The subject's voxels in one frame and what else was there.
+
+    Attributes
+    ----------
+    voxels : Voxels
+        The subject (empty when the hull holds no person-sized component and no previous).
+    touching : bool
+        Another person touches the subject, or is nearer than ``touch_m`` (flag the frame).
+    n_people : int
+        Person-sized components in the hull (a merged pair counts as 2).
+    n_components : int
+        All 26-connected components of the hull.
+    dropped_voxels : int
+        Voxels of the hull not given to the subject.
+    gap_m : float
+        Smallest distance between the subject and another person-sized component, metres
+        (inf when there is none; 0 when merged).
+    reason : str
+        How the subject was chosen (one line).
+    """
+
+    voxels: Voxels
+    touching: bool
+    n_people: int
+    n_components: int
+    dropped_voxels: int
+    gap_m: float
+    reason: str
+
+
+def label_components(voxels: Voxels):
+    """26-connected components: ``(labels (N,) int in 1..n, n, lo (3,) int)``; ``lo`` is the
+    bounding-box corner the labelling grid starts at."""
+    from scipy import ndimage
+
+    if voxels.count == 0:
+        return np.zeros(0, int), 0, np.zeros(3, int)
+    lo = voxels.indices.min(axis=0)
+    local = voxels.indices - lo
+    grid = np.zeros(tuple(local.max(axis=0) + 1), dtype=bool)
+    grid[local[:, 0], local[:, 1], local[:, 2]] = True
+    lab, n = ndimage.label(grid, structure=_STRUCT_26)
+    return lab[local[:, 0], local[:, 1], local[:, 2]], int(n), lo
+
+
+def _gap_m(voxels: Voxels, a: np.ndarray, b: np.ndarray) -> float:
+    """Smallest distance (metres) between the voxel sets ``a`` and ``b`` (boolean selectors)."""
+    from scipy.spatial import cKDTree
+
+    if not a.any() or not b.any():
+        return math.inf
+    d, _ = cKDTree(voxels.indices[a]).query(voxels.indices[b], k=1)
+    return float(max(d.min() - 1.0, 0.0) * voxels.voxel_size)
+
+
+def _keys(ijk: np.ndarray, shape) -> np.ndarray:
+    nx, ny, nz = shape
+    return (ijk[:, 0].astype(np.int64) * ny + ijk[:, 1]) * nz + ijk[:, 2]
+
+
+def select_subject(voxels: Voxels, previous=None, *, centre_xy=None,
+                   min_person_m3: float = 0.02, min_person_height_m: float = 1.0,
+                   attach_m: float = 0.12, touch_m: float = 0.06, merge_ratio: float = 1.6,
+                   follow_m: float = 0.15, reach_m: float = 0.5) -> SubjectSelection:
+    """The subject's part of one frame's hull (see the module docstring).
+
+    Parameters
+    ----------
+    voxels : Voxels
+        The frame's visual hull.
+    previous : SubjectSelection or Voxels, optional
+        The previous frame's selection (or just the subject's voxels, same grid), for
+        continuity.  A merge with another person is only considered when the previous
+        selection saw two or more people (a bare Voxels counts as one).
+    centre_xy : (2,) array, optional
+        Where the subject is expected without ``previous`` (metres): e.g. the capture
+        volume's centre; default the centre of the hull's bounding box.
+    min_person_m3, min_person_height_m : float
+        What counts as a person-sized component (volume in cubic metres, vertical extent).
+    attach_m : float
+        Smaller components within this distance of the subject belong to it.
+    touch_m : float
+        Another person within this distance flags the frame as touching.
+    merge_ratio : float
+        The subject's component larger than this times the previous subject: two people
+        merged; the subject is cut to the voxels within ``follow_m`` of the previous one.
+    follow_m : float
+        How far (metres) the subject may move from the previous frame's voxels when cut
+        out of a merged component.
+    reach_m : float
+        Components whose centroid lies within this horizontal distance of the subject's
+        axis are its fragments (a hull whose trunk was carved away falls apart into head,
+        arms and legs); without a person-sized component, the largest component this
+        close to the anchor (previous subject, else ``centre_xy``) is the subject's core.
+
+    Returns
+    -------
+    SubjectSelection
+    """
+    prev_people = 1
+    if isinstance(previous, SubjectSelection):
+        prev_people = previous.n_people
+        previous = previous.voxels
+    empty = Voxels(voxels.origin, voxels.voxel_size, np.zeros((0, 3), np.int32), voxels.grid_shape)
+    if voxels.count == 0:
+        return SubjectSelection(empty, False, 0, 0, 0, math.inf, "empty hull")
+    lab, n, _ = label_components(voxels)
+    counts = np.bincount(lab, minlength=n + 1)
+    vs = voxels.voxel_size
+    z = voxels.indices[:, 2]
+    zmin = np.full(n + 1, np.iinfo(np.int64).max)
+    zmax = np.full(n + 1, -1)
+    np.minimum.at(zmin, lab, z)
+    np.maximum.at(zmax, lab, z)
+    height = (zmax - zmin + 1) * vs
+    person = (counts * vs ** 3 >= min_person_m3) & (height >= min_person_height_m)
+    person[0] = False
+    people = np.flatnonzero(person)
+    C = voxels.centres
+    cent = np.zeros((n + 1, 3))
+    np.add.at(cent, lab, C)
+    cent /= np.maximum(counts, 1)[:, None]
+
+    merged = False
+    if previous is not None and previous.count:
+        anchor = previous.centres.mean(axis=0)[:2]
+        shared = np.isin(_keys(voxels.indices, voxels.grid_shape), _keys(previous.indices, previous.grid_shape))
+        overlap = np.bincount(lab[shared], minlength=n + 1)
+        overlap[0] = 0
+        near = np.flatnonzero(np.linalg.norm(cent[:, :2] - anchor, axis=1) <= reach_m)
+        near = near[near > 0]
+        if people.size and overlap[people].max() > 0:
+            s = int(people[np.argmax(overlap[people])])
+            reason = f"the person continuing the previous subject ({overlap[s]} shared voxels)"
+        elif overlap.max() > 0:
+            s = int(np.argmax(overlap))
+            reason = f"the component continuing the previous subject ({overlap[s]} shared voxels)"
+        elif near.size:
+            s = int(near[np.argmin(np.linalg.norm(cent[near, :2] - anchor, axis=1))])
+            reason = "the component nearest the previous subject"
+        else:
+            cand = people if people.size else np.arange(1, n + 1)
+            s = int(cand[np.argmin(np.linalg.norm(cent[cand, :2] - anchor, axis=1))])
+            reason = "nearest to the previous subject"
+        merged = (prev_people >= 2 and person[s] and counts[s] > merge_ratio * max(previous.count, 1)
+                  and previous.count * vs ** 3 >= min_person_m3 and len(people) < prev_people)
+    else:
+        if centre_xy is None:
+            lo, hi = voxels.bounds()
+            centre_xy = 0.5 * (np.asarray(lo)[:2] + np.asarray(hi)[:2])
+        anchor = np.asarray(centre_xy, float)[:2]
+        if people.size:
+            s = int(people[np.argmin(np.linalg.norm(cent[people, :2] - anchor, axis=1))])
+            reason = "the person-sized component nearest the centre"
+        else:
+            near = np.flatnonzero(np.linalg.norm(cent[:, :2] - anchor, axis=1) <= reach_m)
+            near = near[near > 0]
+            s = int(near[np.argmax(counts[near])]) if near.size else int(np.argmax(counts[1:])) + 1
+            reason = "no person-sized component: the largest near the centre"
+    sel = lab == s
+    if merged:
+        from scipy.spatial import cKDTree
+
+        d, _ = cKDTree(previous.centres).query(C[sel], k=1)
+        keep_idx = np.flatnonzero(sel)[d <= follow_m + 0.5 * vs]
+        sel = np.zeros_like(sel)
+        sel[keep_idx] = True
+        reason += f"; merged with another person ({counts[s]} voxels vs {previous.count} before): cut"
+    others = [p for p in people if p != s]
+    gap = 0.0 if merged else math.inf
+    if not merged and others:
+        gap = min(_gap_m(voxels, sel, lab == p) for p in others)
+    # fragments of the subject: small components near it (a carved-off hand), or, on a
+    # hull that lost the trunk, the pieces within reach_m of its axis
+    small = [q for q in range(1, n + 1) if q != s and not person[q]]
+    if small and sel.any():
+        from scipy.spatial import cKDTree
+
+        axis_xy = C[sel, :2].mean(axis=0)
+        tree = cKDTree(voxels.indices[sel])
+        other_xy = [cent[p, :2] for p in others]
+        for q in small:
+            if other_xy and min(np.linalg.norm(cent[q, :2] - o) for o in other_xy) < \
+                    np.linalg.norm(cent[q, :2] - axis_xy):
+                continue  # nearer another person: theirs
+            d, _ = tree.query(voxels.indices[lab == q], k=1)
+            if (d.min() - 1.0) * vs <= attach_m or np.linalg.norm(cent[q, :2] - axis_xy) <= reach_m:
+                sel |= lab == q
+    touching = merged or gap <= touch_m
+    n_people = len(people) + (1 if merged else 0)
+    out = voxels.subset(sel)
+    return SubjectSelection(out, bool(touching), int(n_people), int(n), int(voxels.count - out.count),
+                            float(gap), reason)
+
+
+# --------------------------------------------------------------------------- measures
+
+
+def silhouette_model_iou(mask, rendered_label) -> float:
+    """IoU of a silhouette ``mask`` (H, W bool) and a rendered model (label image, 0 =
+    background; or a bool mask) of the same size; 1.0 when both are empty."""
+    a = np.asarray(mask, bool)
+    b = np.asarray(rendered_label) > 0
+    if a.shape != b.shape:
+        raise ValueError(f"silhouette_model_iou: mask {a.shape} and rendering {b.shape} differ in size")
+    union = np.count_nonzero(a | b)
+    return 1.0 if union == 0 else float(np.count_nonzero(a & b)) / union
+
+
+def hull_mask(camera, voxels: Voxels) -> np.ndarray:
+    """(H, W) bool: the voxels projected into ``camera``, each a square of its footprint
+    at its own depth (cube of edge ``voxel_size`` seen face on), i.e. the hull's
+    silhouette up to a fraction of a voxel."""
+    import cv2
+
+    w, h = camera.size
+    out = np.zeros((h, w), np.uint8)
+    if voxels.count == 0:
+        return out.astype(bool)
+    P = voxels.centres
+    z = camera.depth(P)
+    front = z > 0.05
+    P, z = P[front], z[front]
+    uv = camera.project(P)
+    r = 0.5 * camera.K[0, 0] * voxels.voxel_size / z       # half footprint, pixels
+    # bucket by radius so each bucket is one dilation
+    rad = np.clip(np.round(r).astype(int), 0, 40)
+    ui = np.rint(uv).astype(np.int64)
+    ok = (ui[:, 0] >= 0) & (ui[:, 0] < w) & (ui[:, 1] >= 0) & (ui[:, 1] < h)
+    for rr in np.unique(rad[ok]):
+        sel = ok & (rad == rr)
+        layer = np.zeros((h, w), np.uint8)
+        layer[ui[sel, 1], ui[sel, 0]] = 1
+        if rr > 0:
+            layer = cv2.dilate(layer, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * rr + 1,) * 2))
+        out |= layer
+    return out.astype(bool)
+
+
+def hull_silhouette_iou(camera, voxels: Voxels, mask) -> float:
+    """IoU between the hull projected into ``camera`` (:func:`hull_mask`) and its silhouette
+    ``mask``: how well the carved shape explains that camera's mask (1 = exactly)."""
+    return silhouette_model_iou(np.asarray(mask, bool), hull_mask(camera, voxels))

@@ -1,0 +1,187 @@
+"""core.background: plate-free background estimation across takes."""
+import cv2
+import numpy as np
+import pytest
+
+from mocap.core.background import (BackgroundError, align_take, channel_gains, estimate_background,
+                                   masked_median, modal_background, subject_region)
+from mocap.core.camera import Rig, look_at
+from mocap.core.visual_hull import CaptureVolume
+from mocap.core.voxels import Voxels
+
+
+def _texture(seed, size=(160, 120)):
+    """Smooth random BGR texture (w, h), values in ~[40, 215]."""
+    rng = np.random.default_rng(seed)
+    w, h = size
+    small = rng.uniform(40, 215, size=(h // 6 + 2, w // 6 + 2, 3)).astype(np.float32)
+    img = cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC)
+    img += rng.normal(0, 6, img.shape).astype(np.float32)
+    return np.clip(cv2.GaussianBlur(img, (0, 0), 1.0), 0, 255).astype(np.uint8)
+
+
+def test_masked_median_is_exact():
+    rng = np.random.default_rng(0)
+    stack = rng.integers(0, 256, size=(15, 12, 14, 3), dtype=np.uint8)
+    stack[:, 0, 0] = 255                      # a pixel that is 255 everywhere
+    excluded = rng.random((15, 12, 14)) < 0.4
+    excluded[:, 1, 1] = True                  # never free
+    excluded[:, 2, 2] = False                 # always free
+    fallback = np.median(stack, axis=0).astype(np.float32)
+    med, n_free, mad = masked_median(stack, excluded, fallback)
+    for y in range(12):
+        for x in range(14):
+            free = ~excluded[:, y, x]
+            assert n_free[y, x] == free.sum()
+            if free.any():
+                vals = stack[free, y, x].astype(np.float64)
+                np.testing.assert_allclose(med[y, x], np.median(vals, axis=0))
+                np.testing.assert_allclose(mad[y, x], np.abs(vals - med[y, x]).mean(axis=0), rtol=1e-5)
+            else:
+                np.testing.assert_array_equal(med[y, x], fallback[y, x])
+
+
+def test_align_take_recovers_a_zoom_and_shift():
+    ref = _texture(1)
+    zoom, shift = 1.004, np.array([2.5, -1.5])
+    c = np.array([80.0, 60.0])
+    M = np.c_[np.eye(2) * zoom, c + shift - zoom * c].astype(np.float32)  # other(y) = ref(M y)
+    other = cv2.warpAffine(ref, M, (160, 120), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                           borderMode=cv2.BORDER_REFLECT)
+    warp = align_take(ref, other)
+    assert warp is not None
+    Minv = cv2.invertAffineTransform(M)
+    pts = np.array([[10, 10, 1], [150, 10, 1], [80, 60, 1], [10, 110, 1]], np.float64)
+    err = np.abs(pts @ warp.T.astype(np.float64) - pts @ Minv.T).max()
+    assert err < 0.1, err
+    back = cv2.warpAffine(other, warp, (160, 120), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    inner = (slice(10, -10), slice(10, -10))
+    assert np.median(np.abs(back[inner].astype(int) - ref[inner].astype(int))) <= 2
+    # something that is not the same scene is refused or at least not silently "aligned"
+    noise = np.random.default_rng(5).integers(0, 255, ref.shape, dtype=np.uint8)
+    w2 = align_take(ref, noise)
+    assert w2 is None or np.abs(w2 - np.eye(2, 3)).max() < 0.05
+
+
+def test_channel_gains_ignore_a_person():
+    ref = _texture(2)
+    g = np.array([0.8, 1.0, 1.15])
+    frame = np.clip(ref.astype(np.float32) * g, 0, 255).astype(np.uint8)
+    frame[30:90, 50:100] = (20, 200, 30)     # a "person" over a quarter of the image
+    np.testing.assert_allclose(channel_gains(frame, ref), g, rtol=0.012)
+
+
+def _rig(size=(160, 120)):
+    cams = [look_at(f"cam{i}", eye=(3.0 * np.cos(a), 3.0 * np.sin(a), 2.0), target=(0, 0, 0.9),
+                    size=size, fov_x_deg=60) for i, a in enumerate(np.linspace(0, 2 * np.pi, 4, endpoint=False))]
+    return Rig(cams)
+
+
+def _take(backgrounds, n, seed, gains=None, shift=None):
+    """Frames of moving discs (never more than ~40 % of the frames on a pixel) over the
+    backgrounds, with a per-frame brightness gain, optionally per-channel gains and a
+    shift of the whole image (another take of a camera that moved slightly)."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    for name, bg in backgrounds.items():
+        base = bg.astype(np.float32)
+        if shift is not None:
+            M = np.float32([[1, 0, shift[0]], [0, 1, shift[1]]])
+            base = cv2.warpAffine(base, M, (bg.shape[1], bg.shape[0]), borderMode=cv2.BORDER_REFLECT)
+        if gains is not None:
+            base = base * np.asarray(gains, np.float32)
+        frames = []
+        for i in range(n):
+            f = base * rng.uniform(0.92, 1.08)
+            x = 20 + (i * 120 // n) + rng.integers(-4, 5)
+            cv2.circle(f, (int(x), 60 + int(rng.integers(-10, 10))), 14, (30.0, 30.0, 220.0), -1)
+            frames.append(np.clip(f + rng.normal(0, 1.5, f.shape), 0, 255).astype(np.uint8))
+        out[name] = np.stack(frames)
+    return out
+
+
+def test_estimate_background_two_takes_with_shift_and_white_balance():
+    rig = _rig()
+    truth = {c.name: _texture(10 + i) for i, c in enumerate(rig)}
+    a = _take(truth, 12, 0)
+    b = _take(truth, 12, 1, gains=(1.12, 1.0, 0.9), shift=(1.5, -1.0))
+    inner = (slice(6, -6), slice(6, -6))
+
+    def err(est):
+        """Worst camera's median error (grey levels) up to one gain per channel: the
+        frames' random exposure leaves the background's overall brightness open."""
+        out = []
+        for m in est.models:
+            t = truth[m.camera][inner].astype(np.float32)
+            e = m.mean[inner]
+            g = np.median(e / np.maximum(t, 1), axis=(0, 1))
+            out.append(float(np.median(np.abs(e / g - t))))
+        return max(out)
+
+    vol = CaptureVolume.around((0.0, 0.0), (2.0, 2.0, 2.0))
+    est = estimate_background([a, b], rig, iterations=1, volume=vol)
+    assert len(est.models) == 4 and all(m.estimated for m in est.models)
+    assert est.frames_used == (12, 12)
+    assert err(est) < 3.0
+    w = est.alignment[1]["cam0"]
+    assert w is not None and abs(w[0, 2] - 1.5) < 0.3 and abs(w[1, 2] + 1.0) < 0.3
+    # a median pools both takes: without the registration the second take blurs it
+    med_aligned = err(estimate_background([a, b], rig, initial="median"))
+    assert med_aligned < 3.0
+    assert err(estimate_background([a, b], rig, initial="median", align=False)) > med_aligned + 1.0
+    # sigma is sane: a few grey levels, not zero, not huge
+    s = np.median(est.models[0].sigma)
+    assert 1.0 < s < 12.0
+
+
+def test_estimate_background_errors():
+    rig = _rig()
+    truth = {c.name: _texture(20 + i) for i, c in enumerate(rig)}
+    a = _take(truth, 4, 0)
+    with pytest.raises(BackgroundError, match="cam3"):
+        estimate_background([{k: v for k, v in a.items() if k != "cam3"}], rig)
+    small = {k: v[:, :60, :80] for k, v in a.items()}
+    with pytest.raises(BackgroundError, match="same cameras"):
+        estimate_background([a, small], rig)
+    with pytest.raises(BackgroundError, match="at least 3"):
+        estimate_background([{k: v[:2] for k, v in a.items()}], rig)
+
+
+def test_subject_region_covers_the_projected_voxels_and_the_mask():
+    rig = _rig()
+    cam = rig[0]
+    ijk = np.stack(np.meshgrid(np.arange(10, 16), np.arange(10, 16), np.arange(0, 80), indexing="ij"), -1).reshape(-1, 3)
+    vox = Voxels(np.array([-0.25, -0.25, 0.01]), 0.02, ijk, (30, 30, 100))
+    reg = subject_region(cam, vox, column_radius_m=0.0)
+    uv = cam.project(vox.centres)
+    inside = reg[np.clip(np.rint(uv[:, 1]).astype(int), 0, 119), np.clip(np.rint(uv[:, 0]).astype(int), 0, 159)]
+    assert inside.all()
+    assert reg.mean() < 0.25
+    mask = np.zeros((120, 160), bool)
+    mask[5:15, 5:15] = True
+    reg2 = subject_region(cam, None, mask)
+    assert reg2[5:15, 5:15].all() and reg2.sum() < 400
+    col = subject_region(cam, vox, column_radius_m=0.4)
+    assert col.sum() > reg.sum()
+
+
+def test_modal_background_survives_a_subject_on_most_frames():
+    """A pixel covered in 60 % of the frames by changing colours: the median returns the
+    subject, the mode the background; its sigma is the noise's."""
+    rng = np.random.default_rng(3)
+    n, h, w = 30, 8, 9
+    bg = rng.uniform(60, 200, size=(h, w, 3))
+    frames = bg + rng.normal(0, 2.0, size=(n, h, w, 3))
+    cover = rng.random((n, h, w)) < 0.6
+    subject = bg + rng.uniform(40, 120, size=(n, h, w, 1))  # brighter, and varied (shading)
+    frames = np.where(cover[..., None], subject, frames)
+    stack = np.clip(np.rint(frames), 0, 255).astype(np.uint8)
+    mode, sigma = modal_background(stack, fraction=0.3, with_sigma=True)
+    assert np.median(np.abs(mode - bg)) < 1.5
+    assert np.median(np.abs(np.median(stack, axis=0) - bg)) > 10
+    # the cluster is then 3/4 of the background's frames, not its central 30 %: sigma is
+    # overestimated (within 3x; estimate_background clips it to 3x the camera's typical)
+    assert 1.0 < np.median(sigma) < 6.0
+    clean = np.clip(np.rint(bg + rng.normal(0, 2.0, size=(n, h, w, 3))), 0, 255).astype(np.uint8)
+    _, s_clean = modal_background(clean, fraction=0.3, with_sigma=True)
+    assert 1.0 < np.median(s_clean) < 2.8   # the tightest window is a bit tighter than the central one
