@@ -103,8 +103,9 @@ def read_frame(take, f: int, scale: float = 1.0) -> list[np.ndarray]:
 
 def background_models(take, cfg: Config, *, extra_takes=(), scale: float = 1.0, max_frames: int = 40):
     """One background model per camera: from the plates when the take has them, else
-    estimated from the take's own frames (and those of ``extra_takes`` of the same rig)
-    by a temporal median (core.silhouettes).  Returns (models, one-line description)."""
+    estimated from the take's own frames (and those of ``extra_takes`` of the same rig,
+    registered to it and gain-compensated) by a per-pixel mode (core.background).
+    Returns (models, one-line description)."""
     from dataclasses import replace
 
     from .silhouettes import BackgroundModel, floor_shadow_region
@@ -130,25 +131,18 @@ def background_models(take, cfg: Config, *, extra_takes=(), scale: float = 1.0, 
         models = [BackgroundModel.from_plates(_fit(take.plate(c.name), c, scale), camera=c.name, config=sil_cfg)
                   for c in take.rig]
         return with_region(models), "from the background plates"
+    from .background import estimate_background, read_take_frames
+
     takes = [take, *extra_takes]
     for other in extra_takes:
         if other.camera_names != take.camera_names:
             raise MocapError(f"{other.path}: its cameras ({', '.join(other.camera_names)}) differ from "
                              f"{take.path}'s ({', '.join(take.camera_names)}); a shared background needs the same rig")
-    stacks = {c: [] for c in take.camera_names}
-    for t in takes:
-        n = t.frame_count
-        step = max(1, n // max(3, max_frames // len(takes)))
-        frames = {c: [] for c in take.camera_names}
-        for _, imgs in t.frames(0, n, step):
-            for cam, im in zip(take.rig, imgs):
-                frames[cam.name].append(_fit(im, cam, scale))
-        for c in stacks:
-            stacks[c].append(np.stack(frames[c]))
-    models = with_region([BackgroundModel.from_frames(stacks[c], camera=c, config=sil_cfg, max_frames=max_frames)
-                          for c in take.camera_names])
+    per_take = max(3, max_frames // len(takes))
+    frames = [read_take_frames(t, scale, per_take, fit=_fit) for t in takes]
+    est = estimate_background(frames, rig, volume=vol, config=sil_cfg)
     src = " and ".join(str(Path(t.path).name) for t in takes)
-    return models, f"ESTIMATED from the frames of {src} (no plates): a temporal median"
+    return with_region(list(est.models)), f"{est.describe()} ({src})"
 
 
 def draw_voxels(image_bgr: np.ndarray, camera, voxels, *, dim: float = 0.45) -> np.ndarray:
