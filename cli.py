@@ -29,6 +29,24 @@ def _config(args):
     return load_config(args.config, args.overrides)
 
 
+def blender_finish(outputs=("blend", "glb", "fbx", "bvh")):
+    """The ``finish`` hook of :func:`core.run.run_take` that bakes the staged poses and
+    model into Blender (take.blend / .glb / .fbx / .bvh) with the ``bpy`` module; without
+    ``bpy`` it says so and the run's other outputs still land."""
+
+    def finish(staging: Path, take) -> str:
+        try:
+            import bpy  # noqa: F401
+        except ImportError:
+            return "Blender outputs skipped: the bpy module is not importable (pip install bpy==5.0.1)"
+        from .addon.headless import bake_take
+
+        res = bake_take(staging, staging / "poses.json", take_dir=take.path,
+                        model_path=staging / "model.json", outputs=outputs)
+        return f"baked {res['frames']} frames with {res['cameras']} cameras into {', '.join(outputs)}"
+    return finish
+
+
 # ---------------------------------------------------------------------- commands
 def cmd_info(args) -> int:
     from .core.take import open_take
@@ -69,6 +87,34 @@ def cmd_synth(args) -> int:
     out = synthetic.make_take(args.out, spec, progress=not args.quiet)
     print(f"synthetic take written to {out}")
     return 0
+
+
+def cmd_run(args) -> int:
+    from .core.run import run_take, tqdm_progress
+
+    cfg = _config(args)
+    res = run_take(args.take, args.out, cfg, model_path=args.model, background_from=args.background_from,
+                   finish=None if args.no_blender else blender_finish(),
+                   progress=None if args.quiet else tqdm_progress(f"mocap run {Path(args.take).name}"))
+    print(res.text())
+    return 0
+
+
+def cmd_batch(args) -> int:
+    import json
+
+    from .core.batch import run_batch, take_task
+    from .core.joints_io import atomic_write_text
+
+    cfg = _config(args)
+    rep = run_batch(args.takes, args.out, task=None if args.frames_only else take_task, config=cfg,
+                    scheduler=args.scheduler, n_workers=args.workers, retries=args.retries,
+                    resume=args.resume, fan_out=args.fan_out, progress=not args.quiet)
+    print(rep.summary())
+    atomic_write_text(Path(args.out) / "batch_report.json", json.dumps(rep.to_dict(), indent=1))
+    for o in rep.failed:
+        print(f"mocap: error: {o.take}: {o.message}", file=sys.stderr)
+    return rep.exit_code
 
 
 def cmd_demo(args) -> int:
@@ -116,6 +162,31 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bake", help="bake a poses.json into Blender: take.blend, .glb, .fbx, .bvh")
     add_bake_arguments(p)
     p.set_defaults(func=run_bake)
+
+    p = sub.add_parser("run", help="a take from footage to model, tracked poses, joints and Blender files")
+    p.add_argument("take")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--model", metavar="MODEL_JSON", help="use this body model instead of acquiring one")
+    p.add_argument("--background-from", action="append", default=[], metavar="TAKE",
+                   help="another take of the same rig to estimate the background from (when there are no plates)")
+    p.add_argument("--no-blender", action="store_true", help="skip take.blend/.glb/.fbx/.bvh")
+    p.add_argument("--quiet", action="store_true")
+    _add_config_options(p)
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("batch", help="many takes on a Dask cluster (local by default): DIR/<take>/ each")
+    p.add_argument("takes", nargs="+", metavar="TAKE")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler (tcp://host:8786); default: a local cluster")
+    p.add_argument("--workers", type=int, default=None, help="local cluster worker processes (default: one per core)")
+    p.add_argument("--retries", type=int, default=2, help="retries of a take whose worker died or that hit an unexpected error")
+    p.add_argument("--resume", action="store_true", help="continue interrupted takes from their checkpoints")
+    p.add_argument("--fan-out", action="store_true", help="split each take's per-frame stages over the workers (with --frames-only)")
+    p.add_argument("--frames-only", action="store_true",
+                   help="only silhouettes, hull and bottom-up per frame (DIR/<take>/frames.json), no model or tracking")
+    p.add_argument("--quiet", action="store_true")
+    _add_config_options(p)
+    p.set_defaults(func=cmd_batch)
 
     p = sub.add_parser("demo", help="run the pipeline as far as it exists on a take")
     p.add_argument("take")

@@ -242,29 +242,41 @@ class FrameResult:
     voxels: object          # voxels.Voxels (world metres)
     missing: tuple          # cameras whose mask was degenerate this frame
     bottom_up: object = None  # bottomup.BottomUpResult, or None (not run / empty hull)
+    subject: object = None  # subject.SubjectSelection: the subject's part of the hull
     seconds: dict = field(default_factory=dict)  # "silhouettes", "hull", "bottom_up"
 
 
 def frame_stages(prep: PreparedTake, frames=None, *, bottom_up: bool = True, previous=None):
     """Yield a :class:`FrameResult` per frame (``frames``: default the take's selection),
-    in order; bottom-up results are chained frame to frame (warm start, consistent labels)."""
+    in order.  The hull is cut to the subject (:func:`core.subject.select_subject`: the
+    person that continues the previous frame's, a bystander or a second person dropped,
+    contact flagged) and bottom-up runs on the subject's voxels; its results are chained
+    frame to frame (warm start, consistent labels)."""
     from .bottomup import bottom_up as run_bottom_up
     from .silhouettes import segment_frames
+    from .subject import select_subject
 
-    prev = previous
+    vol = prep.carver.volume
+    centre = 0.5 * (np.asarray(vol.lo[:2]) + np.asarray(vol.hi[:2]))
+    prev, prev_sel = previous, None
     for f in (prep.frames if frames is None else frames):
         imgs = read_frame(prep.take, f, prep.scale)
         t0 = time.perf_counter()
         res = segment_frames(prep.models, imgs)
         t1 = time.perf_counter()
         hull = prep.carver.carve_frame(res.masks, allow_empty=True)
+        sel = None
+        vox = hull.voxels
+        if vox.count:
+            sel = select_subject(vox, prev_sel, centre_xy=centre)
+            prev_sel, vox = sel, sel.voxels
         t2 = time.perf_counter()
         bu = None
-        if bottom_up and hull.voxels.count:
-            bu = run_bottom_up(hull.voxels, config=prep.config.bottom_up, previous=prev)
+        if bottom_up and vox.count:
+            bu = run_bottom_up(vox, config=prep.config.bottom_up, previous=prev)
             prev = bu
         t3 = time.perf_counter()
-        yield FrameResult(f, imgs, list(res.masks), hull.voxels, tuple(hull.missing), bu,
+        yield FrameResult(f, imgs, list(res.masks), vox, tuple(hull.missing), bu, sel,
                           {"silhouettes": t1 - t0, "hull": t2 - t1, "bottom_up": t3 - t2})
 
 

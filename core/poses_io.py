@@ -10,7 +10,9 @@ reads in milliseconds)::
       "frames": [0, 1, 2, ...],          # take frame numbers (0 = first frame), increasing
       "root_translation": [[x, y, z], ...],            # metres, one per frame
       "rotations": [[[rx, ry, rz] x 15], ...],         # rotation vectors, radians
-      "confidence": [1.0, ...]           # optional, per frame, 0..1
+      "confidence": [1.0, ...],          # optional, per frame, 0..1
+      "status": ["tracked", ...]         # optional, per frame: "tracked",
+                                         # "reinitialised" or "failed" (the tracker's)
     }
 
 ``root_translation`` and ``rotations`` are :class:`~.body_model.Pose` fields per frame.
@@ -29,7 +31,10 @@ from .body_model import SEGMENTS, Pose
 from .errors import MocapError
 from .joints_io import atomic_write_text
 
-__all__ = ["PoseSequence", "PosesError", "read_poses_json", "write_poses_json"]
+__all__ = ["PoseSequence", "PosesError", "read_poses_json", "write_poses_json", "STATUSES"]
+
+#: The per-frame status values a tracker writes.
+STATUSES = ("tracked", "reinitialised", "failed")
 
 _FORMAT = "mocap.poses"
 _VERSION = 1
@@ -55,6 +60,8 @@ class PoseSequence:
         Per-frame confidence in [0, 1] (1 when not given).
     fps : float
         Frames per second.
+    status : tuple of str, optional
+        Per-frame tracking status, one of :data:`STATUSES` (None when not given).
     """
 
     frames: np.ndarray
@@ -62,6 +69,7 @@ class PoseSequence:
     rotations: np.ndarray
     confidence: np.ndarray
     fps: float = 30.0
+    status: tuple | None = None
 
     def __post_init__(self):
         fr = np.asarray(self.frames)
@@ -87,6 +95,14 @@ class PoseSequence:
         fps = float(self.fps)
         if not (math.isfinite(fps) and fps > 0):
             raise PosesError(f"fps must be a positive number, got {self.fps!r}")
+        if self.status is not None:
+            st = tuple(str(v) for v in self.status)
+            if len(st) != n:
+                raise PosesError(f"status must have one value per frame ({n}), got {len(st)}")
+            bad = sorted(set(st) - set(STATUSES))
+            if bad:
+                raise PosesError(f"status values {bad} are not among {list(STATUSES)}")
+            object.__setattr__(self, "status", st)
         for name, arr in (("frames", fr), ("root_translation", tr), ("rotations", rv), ("confidence", conf)):
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
@@ -105,7 +121,7 @@ class PoseSequence:
         return bool(np.all(np.diff(self.frames) == 1))
 
     @classmethod
-    def from_poses(cls, poses, frames=None, fps: float = 30.0, confidence=None) -> "PoseSequence":
+    def from_poses(cls, poses, frames=None, fps: float = 30.0, confidence=None, status=None) -> "PoseSequence":
         """Build from a list of :class:`Pose` (frames default to 0, 1, ...)."""
         poses = list(poses)
         if not poses:
@@ -113,7 +129,8 @@ class PoseSequence:
         frames = np.arange(len(poses)) if frames is None else np.asarray(frames)
         return cls(frames, np.stack([p.root_translation for p in poses]),
                    np.stack([p.rotations for p in poses]),
-                   None if confidence is None else np.asarray(confidence), fps)
+                   None if confidence is None else np.asarray(confidence), fps,
+                   None if status is None else tuple(status))
 
 
 def write_poses_json(path, seq: PoseSequence) -> Path:
@@ -126,6 +143,8 @@ def write_poses_json(path, seq: PoseSequence) -> Path:
         "rotations": seq.rotations.tolist(),
         "confidence": seq.confidence.tolist(),
     }
+    if seq.status is not None:
+        data["status"] = list(seq.status)
     return atomic_write_text(path, json.dumps(data, separators=(",", ":")) + "\n")
 
 
@@ -157,7 +176,8 @@ def read_poses_json(path) -> PoseSequence:
         return PoseSequence(np.asarray(data["frames"]), np.asarray(data["root_translation"], dtype=float),
                             np.asarray(data["rotations"], dtype=float),
                             None if data.get("confidence") is None else np.asarray(data["confidence"], dtype=float),
-                            data.get("fps", 30.0))
+                            data.get("fps", 30.0),
+                            None if data.get("status") is None else tuple(data["status"]))
     except PosesError as exc:
         raise PosesError(f"{path}: {exc}") from None
     except (TypeError, ValueError) as exc:

@@ -70,8 +70,8 @@ class Skeleton:
     joints : (15, 3) float array
         Joint estimates in :data:`mocap.core.body_model.JOINTS` order, world metres.
     methods : dict
-        Joint name -> how it was placed: "end", "pinch", "bend", "ratio", "centroid",
-        "midpoint".
+        Joint name -> how it was placed: "end", "pinch", "bend", "ratio", "axes" (where
+        the fitted axes of the two segments meet), "centroid", "midpoint".
     """
 
     curves: dict
@@ -160,6 +160,24 @@ def _interior_joint(ch: Chain, curve: np.ndarray, frac: float, half_window: floa
     return curve[win[j]].copy(), method
 
 
+def _line_meet(l1, l2, near: np.ndarray, min_angle_deg: float = 25.0, max_move_m: float = 0.08):
+    """Where two fitted lines (point, unit direction) pass closest (the midpoint of their
+    closest points), when they meet at a clear angle and that lies within ``max_move_m``
+    of ``near``; else None.  A joint centre lies on the axes of both its segments."""
+    if l1 is None or l2 is None:
+        return None
+    (c1, u), (c2, v) = l1, l2
+    uv = float(u @ v)
+    if abs(uv) > math.cos(math.radians(min_angle_deg)):
+        return None
+    w0 = c1 - c2
+    den = 1.0 - uv * uv
+    t1 = (uv * float(v @ w0) - float(u @ w0)) / den
+    t2 = (float(v @ w0) - uv * float(u @ w0)) / den
+    p = 0.5 * ((c1 + u * t1) + (c2 + v * t2))
+    return p if np.linalg.norm(p - near) < max_move_m else None
+
+
 def _trunk_curve(P: np.ndarray, pelvis: np.ndarray, up: np.ndarray, step: float) -> np.ndarray:
     x = (P - pelvis) @ up
     k = np.floor((x - x.min()) / step).astype(np.int64)
@@ -201,7 +219,14 @@ def skeleton_from_registration(reg: Registration, voxel_centres: np.ndarray,
         # a joint centre lies about a limb radius inside the body from where the limb
         # leaves the trunk
         r_base = float(np.sqrt(np.median(ch.counts[:4]) * voxel_size ** 2 / np.pi))
-        base = _proximal_end(ch, curve, beyond=max(voxel_size, JOINT_DEPTH * r_base))
+        beyond = max(voxel_size, JOINT_DEPTH * r_base)
+        base = _proximal_end(ch, curve, beyond=beyond)
+        # the chain starts ``beyond`` metres past the proximal joint: a joint at fraction
+        # f of the limb (joint to tip) lies at this fraction of the chain
+        L = max(ch.length, 1e-9)
+
+        def frac(jn: str) -> float:
+            return (JOINT_FRACTIONS[jn] * (L + beyond) - beyond) / L
         if name == "head":
             J[idx["neck"]] = base
             methods["neck"] = "end"
@@ -220,18 +245,42 @@ def skeleton_from_registration(reg: Registration, voxel_centres: np.ndarray,
             J[idx[side + "shoulder"]] = base
             methods[side + "shoulder"] = "end"
             for jn in ("elbow", "wrist"):
-                J[idx[side + jn]], methods[side + jn] = _interior_joint(ch, curve, JOINT_FRACTIONS[jn])
+                J[idx[side + jn]], methods[side + jn] = _interior_joint(ch, curve, frac(jn))
+            fe, fw = JOINT_FRACTIONS["elbow"], JOINT_FRACTIONS["wrist"]
+            p = _line_meet(_line_fit(ch, curve, 0.08, fe - 0.06), _line_fit(ch, curve, fe + 0.06, fw - 0.04),
+                           J[idx[side + "elbow"]])
+            if p is not None:
+                J[idx[side + "elbow"]], methods[side + "elbow"] = p, "axes"
         else:
             J[idx[side + "hip"]] = base
             methods[side + "hip"] = "end"
             for jn in ("knee", "ankle"):
-                J[idx[side + jn]], methods[side + jn] = _interior_joint(ch, curve, JOINT_FRACTIONS[jn])
+                J[idx[side + jn]], methods[side + jn] = _interior_joint(ch, curve, frac(jn))
+            fk, fa = JOINT_FRACTIONS["knee"], JOINT_FRACTIONS["ankle"]
+            p = _line_meet(_line_fit(ch, curve, 0.08, fk - 0.06), _line_fit(ch, curve, fk + 0.06, fa - 0.04),
+                           J[idx[side + "knee"]])
+            if p is not None:
+                J[idx[side + "knee"]], methods[side + "knee"] = p, "axes"
             # the ankle lies on the shank's axis (the foot's centre line is below and in front)
             shank = _line_fit(ch, curve, JOINT_FRACTIONS["knee"] + 0.08, JOINT_FRACTIONS["ankle"] - 0.04)
             if shank is not None:
                 c, u = shank
                 a = J[idx[side + "ankle"]]
                 J[idx[side + "ankle"]] = c + u * float((a - c) @ u)
+                # ... where the foot's centre line meets it (the foot's axis runs forward
+                # from the ankle), when the foot is clearly at an angle to the shank
+                foot = _line_fit(ch, curve, JOINT_FRACTIONS["ankle"] + 0.06, 1.0)
+                if foot is not None:
+                    cf, v = foot
+                    uv = float(u @ v)
+                    if abs(uv) < math.cos(math.radians(40.0)):
+                        # the point of the shank's line nearest to the foot's line
+                        w0 = c - cf
+                        t = (uv * float(v @ w0) - float(u @ w0)) / (1.0 - uv * uv)
+                        cand = c + u * t
+                        if np.linalg.norm(cand - J[idx[side + "ankle"]]) < 0.08:
+                            J[idx[side + "ankle"]] = cand
+                            methods[side + "ankle"] = "axes"
     J[idx["pelvis"]] = 0.5 * (J[idx["r_hip"]] + J[idx["l_hip"]])
     methods["pelvis"] = "midpoint"
     tnodes = np.flatnonzero(reg.labels == 0)

@@ -43,7 +43,7 @@ class TakeSpec:
     stature_m: float = 1.75
     build: float = 1.0
     body: str = "superquadric"  # or "capsules"
-    motion: str = "exercise"  # exercise | walk | arms | bend
+    motion: str = "exercise"  # exercise | walk | arms | bend | rom (limbs apart, turning)
     seed: int = 0
     colour: bool = True
     plates: bool = True
@@ -121,6 +121,29 @@ def _anatomical(kind: str, t: float, rng_phase: np.ndarray) -> tuple[dict, np.nd
         xy = np.array([radius * np.cos(ang), radius * np.sin(ang)])
         yaw = math.degrees(ang)  # facing -Y at ang = 0: the tangent of the circle
         return R, xy, yaw
+    if kind == "rom":
+        # range of motion with the limbs held apart (a calibration start, as real capture
+        # sessions begin): arms between the T-pose and 55 deg down, elbows and knees
+        # bending, legs apart, a slow turn on the spot
+        R["trunk"] = _rot("x", _sine(t, 0, 12, 0.13, ph[0])) * _rot("y", 5 * np.sin(0.9 * t + ph[1]))
+        R["neck"] = _rot("z", 20 * np.sin(0.7 * t + ph[2])) * _rot("x", _sine(t, -5, 15, 0.23, ph[3]))
+        R["head"] = _rot("x", 8 * np.sin(1.1 * t + ph[4]))
+        for k, (side, s) in enumerate((("r", 1), ("l", -1))):
+            o = 6 + 10 * k
+            down = _sine(t, 15, 55, 0.21, ph[o])
+            fwd = _sine(t, -10, 45, 0.17, ph[o + 1])
+            R[f"{side}_upper_arm"] = (_rot("z", s * fwd) * _rot("y", -s * down)
+                                      * _rot("x", s * 20 * np.sin(0.6 * t + ph[o + 2])))
+            R[f"{side}_forearm"] = _rot("z", s * _sine(t, 5, 85, 0.29, ph[o + 3]))
+            R[f"{side}_hand"] = _rot("z", s * 15 * np.sin(1.3 * t + ph[o + 4]))
+            R[f"{side}_thigh"] = (_rot("x", -_sine(t, -10, 35, 0.19, ph[o + 6]))
+                                  * _rot("y", s * _sine(t, 10, 24, 0.15, ph[o + 7]))
+                                  * _rot("z", s * 10 * np.sin(0.5 * t + ph[o + 8])))
+            R[f"{side}_shank"] = _rot("x", _sine(t, 5, 60, 0.23, ph[o + 9]))
+            R[f"{side}_foot"] = _rot("x", 10 * np.sin(1.2 * t + ph[o + 2] + 1.0))
+        xy = np.array([0.15 * np.sin(2 * np.pi * 0.05 * t + ph[30]), 0.15 * np.sin(2 * np.pi * 0.04 * t + ph[31])])
+        yaw = 40.0 * t + math.degrees(ph[32])
+        return R, xy, yaw
     # exercise / arms / bend: a sum of slow sines per degree of freedom, phases from rng
     arms = 1.4 if kind == "arms" else 1.0
     bend = 1.0 if kind == "bend" else 0.0
@@ -143,7 +166,7 @@ def _anatomical(kind: str, t: float, rng_phase: np.ndarray) -> tuple[dict, np.nd
     return R, xy, yaw
 
 
-MOTIONS = ("exercise", "walk", "arms", "bend")
+MOTIONS = ("exercise", "walk", "arms", "bend", "rom")
 
 
 def motion(model: BodyModel, n_frames: int, fps: float, kind: str = "exercise", seed: int = 0) -> list[Pose]:

@@ -83,3 +83,29 @@ def test_read_errors_name_the_file(tmp_path):
     p.write_text(json.dumps(data))
     with pytest.raises(PosesError, match="p.json.*rotations"):
         read_poses_json(p)
+
+
+def test_status_round_trips_and_stays_optional(tmp_path):
+    from mocap.core.poses_io import STATUSES
+
+    seq = _seq(n=4)
+    assert seq.status is None
+    data = json.loads(write_poses_json(tmp_path / "a.json", seq).read_text())
+    assert "status" not in data                                 # old readers see the old file
+    assert read_poses_json(tmp_path / "a.json").status is None
+    st = ("tracked", "failed", "reinitialised", "tracked")
+    seq2 = PoseSequence(seq.frames, seq.root_translation, seq.rotations, seq.confidence, seq.fps, st)
+    back = read_poses_json(write_poses_json(tmp_path / "b.json", seq2))
+    assert back.status == st and set(st) <= set(STATUSES)
+    np.testing.assert_array_equal(back.confidence, seq.confidence)
+    seq3 = PoseSequence.from_poses([seq.pose(i) for i in range(4)], status=st)
+    assert seq3.status == st
+    with pytest.raises(PosesError, match="one value per frame"):
+        PoseSequence(seq.frames, seq.root_translation, seq.rotations, None, 30.0, st[:3])
+    with pytest.raises(PosesError, match="not among"):
+        PoseSequence(seq.frames, seq.root_translation, seq.rotations, None, 30.0, ("tracked", "lost", "x", "y"))
+    bad = json.loads((tmp_path / "b.json").read_text())
+    bad["status"] = ["tracked", "gone", "tracked", "tracked"]
+    (tmp_path / "c.json").write_text(json.dumps(bad))
+    with pytest.raises(PosesError, match="c.json"):
+        read_poses_json(tmp_path / "c.json")
