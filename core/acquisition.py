@@ -1,0 +1,1476 @@
+"""Model acquisition from key frames (paper Section 3, second part; Figures 7, 9, 10).
+
+From the bottom-up results of a take (registered voxels and skeletons, Section 3 first
+part) we estimate a subject-specific body model and the pose at each key frame, with no
+prior measurement of the subject.  The only prior knowledge is the body graph
+(:data:`mocap.core.body_model.SEGMENTS`), the anthropometric ratios of stature to long
+bone lengths (:data:`mocap.core.body_model.ANTHROPOMETRIC_RATIOS`, the same table the
+skeleton stage uses) and the approximate positions of the shoulder, neck and hip joints
+relative to the trunk (those of :func:`mocap.core.body_model.default_model`).
+
+The steps (Figure 7):
+
+1. choose ~20 key frames where the registration succeeded (:func:`select_key_frames`),
+   spread in time and in pose;
+2. estimate the stature from the limb lengths of the key-frame skeletons with the
+   anthropometric ratios; build basic skeletons (default models) over a range of
+   statures around it and keep the one that best fits the key-frame skeletons;
+3. iterate: the pose per key frame that minimises the skeleton-model fitting error
+   (:func:`fit_pose_to_joints`) <-> the joint locations (bone lengths, shoulder and hip
+   positions in the trunk) that minimise it over all key frames (Figure 9);
+4. initial super-quadric parameters of every segment from its registered voxels
+   (radii from the voxels' distances to the segment axis);
+5. iterate: the pose per key frame that minimises the voxel-model fitting error <-> the
+   super-quadric parameters (x0, y0 and the taper s) that minimise it (Figure 10).
+
+Beyond the paper, for bottom-up skeletons computed from real visual hulls: joints that
+are guesses or gross errors are not used (elbows / knees placed only by the
+anthropometric fraction, distal joints of bones far off their length over the key
+frames, joints far off the best basic skeleton's fit; frames far off it are dropped);
+the ankles of feet on the floor are put at the anthropometric ankle height above it
+(the hull swells above the feet); the shoulders stay at their anthropometric place in
+the trunk (bottom-up puts them too far out along the arm); and the voxel-model loop also
+refines the joint locations.  Each is a setting of :class:`AcquisitionConfig`.
+
+The voxel-model fitting error is a fast radial residual: each registered voxel is put
+into its segment's frame, and its distance from the segment's axis is compared with the
+super-quadric's profile at the voxel's height along the segment (in the direction of the
+voxel).  :func:`radial_residuals` computes it vectorised; the exact surface distance
+(:meth:`BodyModel.surface_distance`) is its reference in the tests.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .body_model import (ANTHROPOMETRIC_RATIOS as _AR, JOINTS, PARENTS, SEGMENTS, BodyModel, Pose,
+                         matrix_to_rotvec, rotvec_to_matrix)
+from .errors import ConfigError, MocapError
+
+__all__ = ["AcquisitionConfig", "AcquisitionError", "Acquisition", "fit_pose_to_joints",
+           "select_key_frames", "acquire", "acquire_prepared", "acquire_take", "radial_residuals",
+           "stature_from_limbs", "fit_skeleton_model", "fit_voxel_model", "progress_total"]
+
+
+class AcquisitionError(MocapError):
+    """Model acquisition cannot proceed (too few usable key frames, bad input)."""
+
+
+_N = len(SEGMENTS)
+_J = {n: i for i, n in enumerate(JOINTS)}
+_S = {n: i for i, n in enumerate(SEGMENTS)}
+
+# Segments whose rotation moves a joint centre; hands and feet move none, and the head
+# moves only the head centre, which the neck's rotation already fits.
+_POSED = np.zeros((_N, 3), dtype=bool)
+for _n in ("trunk", "neck", "r_upper_arm", "r_forearm", "l_upper_arm", "l_forearm",
+           "r_thigh", "r_shank", "l_thigh", "l_shank"):
+    _POSED[_S[_n]] = True
+# Elbows and knees are (nearly) hinges about their local x: their other two rotations
+# are penalised, so that the twist of the upper arm / thigh carries the bend's plane.
+_HINGES = tuple(_S[n] for n in ("r_forearm", "l_forearm", "r_shank", "l_shank"))
+# (segment, child joint index in JOINTS) for the limb segments, proximal to distal.
+_LIMBS = (("r_upper_arm", "r_elbow"), ("r_forearm", "r_wrist"), ("l_upper_arm", "l_elbow"),
+          ("l_forearm", "l_wrist"), ("r_thigh", "r_knee"), ("r_shank", "r_ankle"),
+          ("l_thigh", "l_knee"), ("l_shank", "l_ankle"))
+
+
+# --------------------------------------------------------------------------------------
+# A small batched Levenberg-Marquardt
+# --------------------------------------------------------------------------------------
+
+def _lm(fun_batch: Callable[[np.ndarray], np.ndarray], p0: np.ndarray, *, iterations: int = 40,
+        eps: float = 1e-6, tol: float = 1e-10, lam0: float = 1e-3) -> tuple[np.ndarray, float]:
+    """Minimise ``|r(p)|^2`` by Levenberg-Marquardt with a forward-difference Jacobian
+    evaluated in one batch.
+
+    ``fun_batch`` maps (B, n) parameter vectors to (B, m) residuals.  Returns (p, cost)
+    with cost = sum of squared residuals.
+    """
+    p = np.array(p0, dtype=np.float64)
+    n = p.size
+    lam = lam0
+    r = fun_batch(p[None])[0]
+    cost = float(r @ r)
+    E = np.eye(n) * eps
+    for _ in range(iterations):
+        R = fun_batch(np.vstack([p[None], p[None] + E]))
+        r = R[0]
+        Jm = (R[1:] - r[None]).T / eps                   # (m, n)
+        g = Jm.T @ r
+        H = Jm.T @ Jm
+        dia = np.diag(H).copy()
+        improved = False
+        for _t in range(8):
+            A = H + lam * (np.diag(np.maximum(dia, 1e-9)) + 1e-12 * np.eye(n))
+            try:
+                step = -np.linalg.solve(A, g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            q = p + step
+            rq = fun_batch(q[None])[0]
+            cq = float(rq @ rq)
+            if cq < cost:
+                improved = True
+                rel = (cost - cq) / max(cost, 1e-300)
+                p, cost = q, cq
+                lam = max(lam / 3, 1e-9)
+                break
+            lam *= 10
+        if not improved or rel < tol:
+            break
+    return p, cost
+
+
+# --------------------------------------------------------------------------------------
+# Pose from joints (skeleton-model fitting, Figure 9)
+# --------------------------------------------------------------------------------------
+
+def _rot_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation (3x3) that turns unit vector a into unit vector b."""
+    a = a / np.linalg.norm(a)
+    b = b / np.linalg.norm(b)
+    v = np.cross(a, b)
+    c = float(a @ b)
+    s = float(np.linalg.norm(v))
+    if s < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        # 180 degrees about any axis perpendicular to a
+        perp = np.cross(a, [1.0, 0.0, 0.0])
+        if np.linalg.norm(perp) < 1e-6:
+            perp = np.cross(a, [0.0, 1.0, 0.0])
+        perp /= np.linalg.norm(perp)
+        return 2.0 * np.outer(perp, perp) - np.eye(3)
+    K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + K + K @ K * ((1 - c) / s ** 2)
+
+
+def _trunk_rotation(model: BodyModel, J: np.ndarray) -> np.ndarray | None:
+    """World rotation of the trunk frame from hips, shoulders and the base of the neck
+    (None when they are missing): z from the pelvis to the neck, x (subject's left) from
+    the right to the left hip and shoulder."""
+    rows = [_J[n] for n in ("r_hip", "l_hip", "r_shoulder", "l_shoulder", "neck")]
+    if not np.all(np.isfinite(J[rows])):
+        return None
+    pelvis = 0.5 * (J[_J["r_hip"]] + J[_J["l_hip"]])
+    # the model's pelvis -> neck direction in the trunk frame
+    offs = model.offset_array
+    pel_loc = 0.5 * (offs[_S["r_thigh"]] + offs[_S["l_thigh"]])
+    up_loc = offs[_S["neck"]] - pel_loc
+    lr_loc = (offs[_S["l_thigh"]] - offs[_S["r_thigh"]]) + (offs[_S["l_upper_arm"]] - offs[_S["r_upper_arm"]])
+    up_w = J[_J["neck"]] - pelvis
+    lr_w = (J[_J["l_hip"]] - J[_J["r_hip"]]) + (J[_J["l_shoulder"]] - J[_J["r_shoulder"]])
+    if np.linalg.norm(up_w) < 1e-6 or np.linalg.norm(lr_w) < 1e-6:
+        return None
+
+    def frame(u, l):
+        z = u / np.linalg.norm(u)
+        x = l - z * (l @ z)
+        x /= max(np.linalg.norm(x), 1e-12)
+        return np.stack([x, np.cross(z, x), z], axis=1)
+
+    Fw = frame(up_w, lr_w)
+    Fl = frame(up_loc, lr_loc)
+    return Fw @ Fl.T
+
+
+def _analytic_pose(model: BodyModel, J: np.ndarray, W0: np.ndarray,
+                   base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A pose (root translation, (15, 3) rotations) put together segment by segment from
+    the joint directions, with the trunk's world rotation ``W0``; rotations the joints do
+    not determine are those of ``base``."""
+    offs = model.offset_array
+    rests = np.stack([s.rest for s in model.segments])
+    rot = np.array(base, dtype=np.float64)
+    rot[0] = matrix_to_rotvec(rests[0].T @ W0)
+    W = np.zeros((_N, 3, 3))
+    W[0] = W0
+    pel_loc = 0.5 * (offs[_S["r_thigh"]] + offs[_S["l_thigh"]])
+    pelvis = J[_J["pelvis"]]
+    if not np.all(np.isfinite(pelvis)):
+        pelvis = 0.5 * (J[_J["r_hip"]] + J[_J["l_hip"]])
+    root = pelvis - W0 @ pel_loc - offs[0]
+    # neck: base of the neck -> head centre
+    i = _S["neck"]
+    head_c = J[_J["head"]]
+    W[i] = W0 @ rests[i] @ rotvec_to_matrix(rot[i])
+    if np.all(np.isfinite(head_c)) and np.all(np.isfinite(J[_J["neck"]])):
+        Wh = W[i] @ rests[_S["head"]] @ rotvec_to_matrix(rot[_S["head"]])
+        loc = offs[_S["head"]] + (W[i].T @ Wh) @ np.array(
+            [0.0, 0.0, 0.5 * model.segments[_S["head"]].shape.z0])
+        d = head_c - J[_J["neck"]]
+        if np.linalg.norm(d) > 1e-6:
+            Pp = W0 @ rests[i]
+            R = _rot_between(loc, Pp.T @ d)
+            rot[i] = matrix_to_rotvec(R)
+            W[i] = Pp @ R
+    for name, child in _LIMBS:
+        i = _S[name]
+        p = PARENTS[i]
+        Pp = W[p] @ rests[i]
+        c = [k for k, q in enumerate(PARENTS) if q == i][0]
+        jn = {"r_upper_arm": "r_shoulder", "l_upper_arm": "l_shoulder", "r_forearm": "r_elbow",
+              "l_forearm": "l_elbow", "r_thigh": "r_hip", "l_thigh": "l_hip",
+              "r_shank": "r_knee", "l_shank": "l_knee"}[name]
+        a, b = J[_J[jn]], J[_J[child]]
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))) or np.linalg.norm(b - a) < 1e-6:
+            W[i] = Pp @ rotvec_to_matrix(rot[i])
+            continue
+        R = _rot_between(offs[c], Pp.T @ (b - a))
+        if name.endswith(("upper_arm", "thigh")):
+            # twist about the segment's axis so that the next joint bends about local x
+            # with a positive flexion (the distal segment leaning to local -y)
+            gname = {"r_upper_arm": "r_wrist", "l_upper_arm": "l_wrist", "r_thigh": "r_ankle",
+                     "l_thigh": "l_ankle"}[name]
+            e = J[_J[gname]]
+            if np.all(np.isfinite(e)):
+                u = (Pp @ R).T @ (e - b)
+                axis = offs[c] / np.linalg.norm(offs[c])
+                u_perp = u - axis * (u @ axis)
+                if np.linalg.norm(u_perp) > 0.17 * max(np.linalg.norm(u), 1e-9):
+                    # want u_perp along local -y (for an axis along z)
+                    ang = math.atan2(u_perp[0], -u_perp[1])
+                    ca, sa = math.cos(ang), math.sin(ang)
+                    Rz = np.array([[ca, -sa, 0.0], [sa, ca, 0.0], [0.0, 0.0, 1.0]])
+                    R = R @ Rz
+        rot[i] = matrix_to_rotvec(R)
+        W[i] = Pp @ R
+    return root, rot
+
+
+def _level_feet(model: BodyModel, root: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """Rotations with the feet level and pointing where the trunk heads (the joint
+    centres do not determine the feet; a standing subject's soles are mostly flat)."""
+    rot = np.array(rot)
+    T = model.forward_kinematics(Pose(root, rot))
+    fwd = -T[0, :3, 1]                      # the trunk's forward (-y) direction
+    fwd[2] = 0.0
+    if np.linalg.norm(fwd) < 1e-6:
+        return rot
+    fwd /= np.linalg.norm(fwd)
+    up = np.array([0.0, 0.0, 1.0])
+    # foot frame at rest: x = +X (left), y = +Z (up), z = -Y (forward)
+    want = np.stack([np.cross(up, -fwd) * -1.0, up, fwd], axis=1)
+    want[:, 0] = np.cross(want[:, 1], want[:, 2])
+    for name in ("r_foot", "l_foot"):
+        i = _S[name]
+        Pp = T[PARENTS[i], :3, :3] @ model.segments[i].rest
+        rot[i] = matrix_to_rotvec(Pp.T @ want)
+    return rot
+
+
+def fit_pose_to_joints(model: BodyModel, joints_j3: np.ndarray, *, initial: Pose | None = None,
+                       weights_j=None, hinge_weight: float = 0.05,
+                       prior_weight: float = 0.002) -> tuple[Pose, float]:
+    """The pose whose joint centres best fit given joints (skeleton-model fitting,
+    paper Section 3, Figure 9).
+
+    The pose is first put together analytically (trunk frame from hips, shoulders and
+    the base of the neck; each limb segment turned onto its joint-to-joint direction, the
+    upper arm / thigh twisted so that the elbow / knee bends about its hinge axis), then
+    refined by Levenberg-Marquardt on all the rotations that move a joint centre, with
+    small penalties on the elbows' and knees' non-hinge rotations and on departures from
+    the start.  When the trunk joints are missing the fit starts from ``initial`` (or the
+    standing pose) at eight headings and keeps the best.
+
+    Parameters
+    ----------
+    model : BodyModel
+    joints_j3 : (15, 3) array
+        Target joint centres in :data:`JOINTS` order, world metres; rows with NaN are
+        ignored.
+    initial : Pose, optional
+        A starting pose; its hand, foot and head rotations (which no joint centre
+        determines) are kept.
+    weights_j : (15,) array, optional
+        Per-joint weights (default 1).
+    hinge_weight : float
+        Metres of residual per radian of elbow / knee rotation off its hinge axis.
+    prior_weight : float
+        Metres of residual per radian of departure from the analytic start.
+
+    Returns
+    -------
+    (Pose, rms) : the fitted pose and the RMS joint error over the valid joints, metres.
+    """
+    J = np.asarray(joints_j3, dtype=np.float64)
+    if J.shape != (len(JOINTS), 3):
+        raise ValueError(f"joints_j3 must have shape ({len(JOINTS)}, 3), got {J.shape}")
+    valid = np.all(np.isfinite(J), axis=1)
+    if valid.sum() < 3:
+        raise AcquisitionError(f"fit_pose_to_joints needs at least 3 joints, got {int(valid.sum())}")
+    w = np.ones(len(JOINTS)) if weights_j is None else np.asarray(weights_j, dtype=np.float64)
+    w = np.where(valid, w, 0.0)
+    Jt = np.where(valid[:, None], J, 0.0)
+    base = initial.rotations if initial is not None else np.zeros((_N, 3))
+
+    starts = []
+    W0 = _trunk_rotation(model, J)
+    if W0 is not None:
+        starts.append(_analytic_pose(model, J, W0, base))
+    if initial is not None:
+        starts.append((np.array(initial.root_translation), np.array(initial.rotations)))
+    if W0 is None:
+        c = J[valid].mean(axis=0)
+        for k in range(8):
+            hd = 2 * math.pi * k / 8
+            st = model.standing_pose(heading_rad=hd)
+            rot = np.array(base)
+            rot[0] = st.rotations[0]
+            Jm = model.joints(Pose(np.zeros(3), rot))
+            root = c - Jm[valid].mean(axis=0)
+            starts.append((root, rot))
+    free = _POSED.copy()
+    nf = int(free.sum())
+    sw = np.sqrt(w)
+
+    best = None
+    for root0, rot0 in starts:
+        p0 = np.concatenate([root0, rot0[free]])
+        rot_fixed = np.array(rot0)
+
+        def fun(P):
+            B = len(P)
+            rot = np.repeat(rot_fixed[None], B, axis=0)
+            rot[:, free] = P[:, 3:].reshape(B, nf)
+            Jm = model.joints_batch(P[:, :3], rot)
+            res = ((Jm - Jt[None]) * sw[None, :, None]).reshape(B, -1)
+            hin = hinge_weight * rot[:, _HINGES, 1:].reshape(B, -1)
+            pri = prior_weight * (P[:, 3:] - p0[None, 3:])
+            return np.concatenate([res, hin, pri], axis=1)
+
+        p, _ = _lm(fun, p0, iterations=60)
+        rot = np.array(rot_fixed)
+        rot[free] = p[3:]
+        if initial is None:
+            rot = _level_feet(model, p[:3], rot)
+        pose = Pose(p[:3], rot)
+        Jm = model.joints(pose)
+        err = float(np.sqrt(np.sum(w[:, None] * (Jm - Jt) ** 2) / max(w.sum(), 1e-12)))
+        if best is None or err < best[1] - 1e-9:
+            best = (pose, err)
+    return best
+
+
+# --------------------------------------------------------------------------------------
+# Configuration and result
+# --------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class AcquisitionConfig:
+    """[acquisition]: the body model from key frames (paper Section 3, Figures 7, 9, 10)."""
+
+    #: key frames to use (registered frames, spread in time and pose; the paper: 20)
+    n_key_frames: int = 20
+    #: fewer usable key frames than this is an error
+    min_key_frames: int = 5
+    #: statures searched: the limb-length estimate +- this fraction
+    stature_search_frac: float = 0.08
+    #: number of statures searched
+    stature_steps: int = 9
+    #: skeleton-model fitting: pose <-> joint locations rounds (at most)
+    skeleton_iterations: int = 10
+    #: voxel-model fitting: pose <-> super-quadric rounds (at most)
+    shape_iterations: int = 5
+    #: stop a loop when the RMS residual improves by less than this, metres
+    tolerance_m: float = 0.0002
+    #: a key-frame bone more than this fraction off the bone's median length: its distal
+    #: joint is not used (a limb cut short or run long by bottom-up)
+    bone_outlier_frac: float = 0.15
+    #: ankles of feet on the floor at the anthropometric ankle height above it (the
+    #: visual hull swells above the feet and lifts the bottom-up ankles)
+    floor_ankles: bool = True
+    #: fit the shoulder joints' positions in the trunk (false: keep the anthropometric
+    #: prior at the subject's stature; bottom-up places shoulders too far out along the arm)
+    fit_shoulders: bool = False
+    #: weight of the bottom-up shoulder joints in the skeleton-model fit (others: 1)
+    shoulder_weight: float = 0.2
+    #: one length per left/right pair of bones (upper arm, forearm, thigh, shank)
+    symmetric: bool = True
+    #: boundary voxel centres lie this many voxels inside the surface (they are kept when
+    #: their centre is inside the body)
+    surface_offset_voxels: float = 0.5
+    #: also refine the joint locations in the voxel-model fit (the bottom-up skeleton's
+    #: joints can be biased; the voxels of bent limbs say where the joints are)
+    voxel_joints: bool = True
+    #: acquire_take: run bottom-up on every n-th frame of the take
+    frame_stride: int = 2
+    #: acquire_take: examine at most this many frames (0 = all)
+    max_frames: int = 0
+    #: acquire_take: key frames drawn in the report (model over the voxels and images)
+    report_frames: int = 4
+
+    def __post_init__(self):
+        if self.n_key_frames < 1:
+            raise ConfigError(f"[acquisition] n_key_frames must be >= 1, got {self.n_key_frames}")
+        if not 1 <= self.min_key_frames <= self.n_key_frames:
+            raise ConfigError("[acquisition] need 1 <= min_key_frames <= n_key_frames, got "
+                              f"{self.min_key_frames} and {self.n_key_frames}")
+        if not 0 <= self.stature_search_frac < 0.5:
+            raise ConfigError(f"[acquisition] stature_search_frac must be in [0, 0.5), got {self.stature_search_frac}")
+        if self.stature_steps < 1:
+            raise ConfigError(f"[acquisition] stature_steps must be >= 1, got {self.stature_steps}")
+        for name in ("skeleton_iterations", "shape_iterations", "report_frames", "max_frames"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"[acquisition] {name} must be >= 0, got {getattr(self, name)}")
+        if self.frame_stride < 1:
+            raise ConfigError(f"[acquisition] frame_stride must be >= 1, got {self.frame_stride}")
+        if self.tolerance_m < 0:
+            raise ConfigError(f"[acquisition] tolerance_m must be >= 0, got {self.tolerance_m}")
+
+
+@dataclass(frozen=True, eq=False)
+class Acquisition:
+    """The acquired model and the key-frame poses.
+
+    Attributes
+    ----------
+    model : BodyModel
+    key_frames : list of int
+        Indices into the ``results`` given to :func:`acquire` (for :func:`acquire_take`:
+        take frame numbers in ``frames``).
+    poses : list of Pose
+        Pose at each key frame.
+    stature_m : float
+        Stature of the acquired model, metres.
+    stature_estimate_m : float
+        The limb-length (anthropometric) estimate, metres.
+    skeleton_residual_m : float
+        RMS joint error of the skeleton-model fit, metres.
+    residual_m : float
+        RMS voxel-model fitting error (boundary voxels to the super-quadric surfaces), metres.
+    rejected : dict
+        Reason -> count of frames that could not be used (bottom-up rejections).
+    n_frames : int
+        Frames examined.
+    history : dict
+        "skeleton" and "voxels": RMS residual after each round, metres.
+    frames : list of int
+        Take frame number of each key frame (same as key_frames for :func:`acquire`).
+    initial_model : BodyModel or None
+        The model with the initial super-quadric estimate (before the voxel-model loop).
+    skeleton_poses : list of Pose
+        The key-frame poses of the skeleton-model fit (before the voxel-model loop).
+    n_registered : int
+        Frames that bottom-up registered.
+    """
+
+    model: BodyModel
+    key_frames: list
+    poses: list
+    stature_m: float
+    stature_estimate_m: float
+    skeleton_residual_m: float
+    residual_m: float
+    rejected: dict
+    n_frames: int
+    history: dict = field(default_factory=dict)
+    frames: list = field(default_factory=list)
+    initial_model: BodyModel | None = None
+    skeleton_poses: list = field(default_factory=list)
+    n_registered: int = 0
+
+    def write(self, out_dir) -> dict:
+        """Write ``model.json``, ``poses.json`` (the key-frame poses), ``summary.txt`` and
+        the report pictures (``report/acquisition_*.png``, when made by
+        :func:`acquire_prepared`) into the folder ``out_dir``; returns {name: path}."""
+        from pathlib import Path
+
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        return _write_acquisition(self, out_dir)
+
+    def summary_dict(self) -> dict:
+        """The summary as JSON-ready numbers (metres) and lists."""
+        return {"line": self.summary().splitlines()[0],
+                "key_frames": [int(f) for f in self.frames],
+                "frames_examined": int(self.n_frames), "registered": int(self.n_registered),
+                "rejected": {k: int(v) for k, v in self.rejected.items()},
+                "stature_m": float(self.stature_m),
+                "stature_estimate_m": float(self.stature_estimate_m),
+                "bone_lengths_m": {k: float(v) for k, v in self.model.bone_lengths.items()},
+                "skeleton_residual_m": float(self.skeleton_residual_m),
+                "voxel_residual_m": float(self.residual_m)}
+
+    def summary(self) -> str:
+        """A few lines for the terminal."""
+        m = self.model
+        bl = m.bone_lengths
+        n_rej = sum(self.rejected.values())
+        lines = [f"model acquisition: {len(self.key_frames)} key frames used of {self.n_frames} "
+                 f"frames examined ({self.n_registered} registered by bottom-up; {n_rej} rejected)"]
+        for reason, c in sorted(self.rejected.items(), key=lambda kv: -kv[1]):
+            lines.append(f"  rejected {c:4d}: {reason}")
+        lines.append(f"stature: {self.stature_m * 1000:.0f} mm (limb-length estimate "
+                     f"{self.stature_estimate_m * 1000:.0f} mm)")
+        names = ("trunk", "neck", "r_upper_arm", "r_forearm", "l_upper_arm", "l_forearm",
+                 "r_thigh", "r_shank", "l_thigh", "l_shank")
+        lines.append("bone lengths (mm): " + ", ".join(f"{n} {bl[n] * 1000:.0f}" for n in names if n in bl))
+        sh = m.shape_array
+        lines.append("radii x0/y0 (mm): " + ", ".join(
+            f"{SEGMENTS[i]} {sh[i, 0] * 1000:.0f}/{sh[i, 1] * 1000:.0f}" for i in (0, 2, 3, 4, 9, 10)))
+        lines.append(f"fit residual: skeleton {self.skeleton_residual_m * 1000:.1f} mm RMS, "
+                     f"voxels {self.residual_m * 1000:.1f} mm RMS")
+        return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------
+# Key frames
+# --------------------------------------------------------------------------------------
+
+def _pose_feature(J: np.ndarray) -> np.ndarray:
+    """Heading-free pose descriptor: joints relative to the pelvis in a frame turned with
+    the hips (x: right -> left hip, z: world up)."""
+    p = J[_J["pelvis"]]
+    lr = J[_J["l_hip"]] - J[_J["r_hip"]]
+    lr[2] = 0.0
+    x = lr / max(np.linalg.norm(lr), 1e-9)
+    z = np.array([0.0, 0.0, 1.0])
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])
+    return ((J - p) @ R.T).ravel()
+
+
+def select_key_frames(results: Sequence, n: int) -> list[int]:
+    """Up to ``n`` registered frames, spread in time and in pose.
+
+    Farthest-point sampling over a descriptor that joins the frame's (heading-free)
+    skeleton, in metres, and its time, scaled so that the whole take spans 1 m.
+
+    Parameters
+    ----------
+    results : sequence of BottomUpResult (or None)
+    n : int
+
+    Returns
+    -------
+    Sorted indices into ``results`` of the chosen frames.
+    """
+    ok = [i for i, r in enumerate(results)
+          if r is not None and r.ok and r.skeleton is not None and np.all(np.isfinite(r.joints))]
+    if len(ok) <= n:
+        return ok
+    F = np.stack([_pose_feature(results[i].joints) for i in ok])
+    t = np.asarray(ok, dtype=float)
+    t = (t - t.min()) / max(t.max() - t.min(), 1.0)
+    F = np.concatenate([F / math.sqrt(len(JOINTS)), t[:, None]], axis=1)
+    chosen = [0]
+    d = np.linalg.norm(F - F[0], axis=1)
+    while len(chosen) < n:
+        k = int(np.argmax(d))
+        chosen.append(k)
+        d = np.minimum(d, np.linalg.norm(F - F[k], axis=1))
+    return sorted(ok[k] for k in chosen)
+
+
+# --------------------------------------------------------------------------------------
+# Skeleton model: stature and joint locations (Figure 9)
+# --------------------------------------------------------------------------------------
+
+_BONES = (("upper_arm_length", (("r_shoulder", "r_elbow"), ("l_shoulder", "l_elbow"))),
+          ("forearm_length", (("r_elbow", "r_wrist"), ("l_elbow", "l_wrist"))),
+          ("thigh_length", (("r_hip", "r_knee"), ("l_hip", "l_knee"))),
+          ("shank_length", (("r_knee", "r_ankle"), ("l_knee", "l_ankle"))))
+
+
+def stature_from_limbs(joints_kj3: np.ndarray) -> float:
+    """Stature estimate (metres) from the long-bone lengths of skeletons, with the
+    anthropometric ratios (the median over bones and frames)."""
+    est = []
+    for ratio, pairs in _BONES:
+        for a, b in pairs:
+            L = np.linalg.norm(joints_kj3[:, _J[a]] - joints_kj3[:, _J[b]], axis=1)
+            est.append(L[np.isfinite(L)] / _AR[ratio])
+    e = np.concatenate(est)
+    if e.size == 0:
+        raise AcquisitionError("no limb lengths in the key-frame skeletons")
+    return float(np.median(e))
+
+
+# linear joint-location parameters q -> offsets: offsets = c + M q
+_Q_NAMES_SYM = ("neck_y", "neck_z", "head_z", "shoulder_x", "shoulder_y", "shoulder_z", "hip_x",
+                "upper_arm", "forearm", "thigh", "shank")
+
+
+def _offset_map(model: BodyModel, symmetric: bool):
+    """(names, q0, M (15*3, nq), c (15*3,)) with offsets.ravel() = c + M q."""
+    offs = model.offset_array
+    names = list(_Q_NAMES_SYM[:7])
+    bones = ("upper_arm", "forearm", "thigh", "shank")
+    names += list(bones) if symmetric else [f"{s}_{b}" for b in bones for s in ("r", "l")]
+    nq = len(names)
+    M = np.zeros((_N, 3, nq))
+    c = np.array(offs)
+    q0 = np.zeros(nq)
+    col = {n: k for k, n in enumerate(names)}
+
+    def put(seg, axis, name, sign=1.0):
+        M[_S[seg], axis, col[name]] = sign
+        c[_S[seg], axis] = 0.0
+        q0[col[name]] = sign * offs[_S[seg], axis] if q0[col[name]] == 0 else q0[col[name]]
+
+    put("neck", 1, "neck_y")
+    put("neck", 2, "neck_z")
+    put("head", 2, "head_z")
+    put("r_upper_arm", 0, "shoulder_x", -1.0)
+    put("l_upper_arm", 0, "shoulder_x")
+    for s in ("r", "l"):
+        put(f"{s}_upper_arm", 1, "shoulder_y")
+        put(f"{s}_upper_arm", 2, "shoulder_z")
+    put("r_thigh", 0, "hip_x", -1.0)
+    put("l_thigh", 0, "hip_x")
+    child = {"upper_arm": "forearm", "forearm": "hand", "thigh": "shank", "shank": "foot"}
+    for b in bones:
+        for s in ("r", "l"):
+            put(f"{s}_{child[b]}", 2, b if symmetric else f"{s}_{b}")
+    # the left side's values where both sides share a parameter: use the mean
+    for k, n in enumerate(names):
+        cols = M[:, :, k]
+        nz = np.argwhere(cols != 0)
+        vals = [offs[i, a] * cols[i, a] for i, a in nz]
+        q0[k] = float(np.mean(vals))
+    return names, q0, M.reshape(_N * 3, nq), c.ravel()
+
+
+def _model_with_offsets(model: BodyModel, offsets: np.ndarray) -> BodyModel:
+    """``model`` with new joint offsets; each segment's z0 keeps its overlap past the
+    joint of its child (z0 - bone length)."""
+    old = model.offset_array
+    sh = model.shape_array
+    for i in range(_N):
+        kids = [k for k, p in enumerate(PARENTS) if p == i]
+        if len(kids) == 1 and i != 0:
+            k = kids[0]
+            sh[i, 2] = max(sh[i, 2] + np.linalg.norm(offsets[k]) - np.linalg.norm(old[k]), 0.02)
+    if True:
+        # the trunk reaches past the neck joint by the same amount as before
+        sh[0, 2] = max(sh[0, 2] + offsets[_S["neck"], 2] - old[_S["neck"], 2], 0.1)
+    return model.with_offsets(offsets).with_shape_array(sh)
+
+
+_SHOULDER_Q = ("shoulder_x", "shoulder_y", "shoulder_z")
+
+
+def _fit_offsets(model: BodyModel, poses: list[Pose], Jt: np.ndarray, w: np.ndarray,
+                 symmetric: bool, relax: float = 1.0, fit_shoulders: bool = False) -> BodyModel:
+    """Joint locations that minimise the skeleton-model error over all key frames, the
+    poses fixed (joint centres are affine in the offsets: one linear least squares)."""
+    names, q0, M, c = _offset_map(model, symmetric)
+    nq = len(q0)
+    tr = np.stack([p.root_translation for p in poses])
+    rot = np.stack([p.rotations for p in poses])
+    K = len(poses)
+
+    def joints_for(q):
+        mdl = model.with_offsets((c + M @ q).reshape(_N, 3))
+        return mdl.joints_batch(tr, rot)               # (K, 15, 3)
+
+    base = joints_for(np.zeros(nq))
+    A = np.stack([(joints_for(np.eye(nq)[k]) - base) for k in range(nq)], axis=-1)   # (K,15,3,nq)
+    sw = np.sqrt(w)[..., None, None]                   # (K, 15, 1, 1)
+    Am = (A * sw).reshape(-1, nq)
+    bm = ((np.nan_to_num(Jt) - base) * sw[..., 0]).reshape(-1)
+    # a weak pull towards the current values keeps poorly seen parameters in place
+    lam = np.full(nq, 1e-3 * math.sqrt(K))
+    if not fit_shoulders:
+        lam[[names.index(n) for n in _SHOULDER_Q]] = 10.0 * math.sqrt(K)
+    Am = np.vstack([Am, np.diag(lam)])
+    bm = np.concatenate([bm, lam * q0])
+    q, *_ = np.linalg.lstsq(Am, bm, rcond=None)
+    # over-relaxation: alternating minimisation creeps along the coupled directions
+    q = q0 + relax * (q - q0)
+    return _model_with_offsets(model, (c + M @ q).reshape(_N, 3))
+
+
+def _fit_all_poses(model, Jt, w, initial=None):
+    poses, errs = [], []
+    for k in range(len(Jt)):
+        p, e = fit_pose_to_joints(model, Jt[k], initial=None if initial is None else initial[k],
+                                  weights_j=w[k])
+        poses.append(p)
+        errs.append(e)
+    return poses, float(np.sqrt(np.mean(np.square(errs))))
+
+
+def fit_skeleton_model(joints_kj3: np.ndarray, config: AcquisitionConfig = AcquisitionConfig(),
+                       *, progress=None):
+    """Stature search and the pose <-> joint-location loop (paper Figure 9).
+
+    After the stature search, joints more than max(4 x the median joint error, 6 cm) off
+    the best basic skeleton get no weight and frames whose RMS error exceeds 2.5 x the
+    median (and 4 cm) are dropped (a mislabelled limb in a registered frame).
+
+    Returns (model, poses, rms residual metres, stature estimate metres, history,
+    keep: (K,) bool, the key frames kept; ``poses`` are those of the kept frames).
+    """
+    from .body_model import default_model
+
+    Jall = np.asarray(joints_kj3, dtype=np.float64)
+    valid = np.all(np.isfinite(Jall), axis=2)
+    # a limb cut short or run long in one frame (a foot or hand lost to the trunk or to
+    # the floor): its distal joint is not used where its bone is more than
+    # ``bone_outlier_frac`` off the bone's upper-quartile length over the key frames (both sides)
+    for _ratio, pairs in _BONES:
+        Ls = [np.linalg.norm(Jall[:, _J[a]] - Jall[:, _J[b]], axis=1) for a, b in pairs]
+        # the reference is an upper quartile: a limb cut short (a foot or hand lost) is
+        # the common failure, and one side can be cut in most frames
+        med = float(np.nanpercentile(np.concatenate(Ls), 75))
+        for (a, b), L in zip(pairs, Ls):
+            bad = np.abs(L - med) > config.bone_outlier_frac * med
+            valid[bad, _J[b]] = False
+    Jall = np.where(valid[..., None], Jall, np.nan)
+    w = valid.astype(float)
+    w[:, [_J["r_shoulder"], _J["l_shoulder"]]] *= config.shoulder_weight
+    H0 = stature_from_limbs(Jall)
+    H0 = float(np.clip(H0, 1.0, 2.4))
+    f = config.stature_search_frac
+    grid = np.linspace(H0 * (1 - f), H0 * (1 + f), config.stature_steps) if config.stature_steps > 1 else [H0]
+    best = None
+    for H in grid:
+        mdl = default_model(float(np.clip(H, 0.5, 2.5)))
+        poses, rms = _fit_all_poses(mdl, Jall, w)
+        if best is None or rms < best[2]:
+            best = (mdl, poses, rms)
+        if progress:
+            progress(1)
+    model, poses, rms = best
+    # gross errors of the bottom-up skeletons (a mislabelled or cut limb): joints far off
+    # the best basic skeleton's fit get no weight, frames far off it are dropped
+    E = np.linalg.norm(np.stack([model.joints(p) for p in poses]) - np.nan_to_num(Jall), axis=2)
+    E = np.where(valid, E, np.nan)
+    tau = max(4.0 * float(np.nanmedian(E)), 0.06)
+    w = np.where(valid & (E <= tau), w, 0.0)
+    frame_rms = np.sqrt(np.nanmean(E ** 2, axis=1))
+    keep = (frame_rms <= max(2.5 * float(np.median(frame_rms)), 0.04)) & ((w > 0).sum(axis=1) >= 8)
+    if keep.sum() < max(2, int(0.5 * len(keep))):
+        keep = np.ones(len(keep), dtype=bool)
+    Jall, w, poses = Jall[keep], w[keep], [p for p, k in zip(poses, keep) if k]
+    poses, rms = _fit_all_poses(model, Jall, w, initial=poses)
+    history = [rms]
+    for _ in range(config.skeleton_iterations):
+        cand = _fit_offsets(model, poses, Jall, w, config.symmetric, relax=1.8,
+                            fit_shoulders=config.fit_shoulders)
+        cposes, new = _fit_all_poses(cand, Jall, w, initial=poses)
+        if new > rms:
+            cand = _fit_offsets(model, poses, Jall, w, config.symmetric,
+                                fit_shoulders=config.fit_shoulders)
+            cposes, new = _fit_all_poses(cand, Jall, w, initial=poses)
+        model, poses = cand, cposes
+        history.append(new)
+        if progress:
+            progress(1)
+        if rms - new < config.tolerance_m:
+            rms = new
+            break
+        rms = new
+    return model, poses, rms, H0, history, keep
+
+
+# --------------------------------------------------------------------------------------
+# Voxel model: super-quadric parameters (Figure 10)
+# --------------------------------------------------------------------------------------
+
+_MID = (0.12, 0.88)   # the part of each segment (fraction of z0) whose voxels are fitted
+
+
+def _profile_a(z: np.ndarray, z0, d, s) -> np.ndarray:
+    """a(z) of the paper's super-quadric (sqrt of the right-hand side), z clipped to [0, z0]."""
+    u = np.clip(z / z0, 0.0, 1.0)
+    a2 = (1.0 + s * u) * (1.0 - np.abs(1.0 - 2.0 * u) ** d)
+    return np.sqrt(np.clip(a2, 0.0, None))
+
+
+def radial_residuals(local: np.ndarray, params: np.ndarray, offset_m: float = 0.0) -> np.ndarray:
+    """Radial distance of points to their super-quadric, in the segment's frame.
+
+    For a point (x, y, z) the residual is its distance from the segment's axis minus the
+    distance of the surface from the axis at height z in the point's direction (negative
+    inside); ``offset_m`` is added to the point's distance (boundary voxel centres lie
+    about half a voxel inside the surface).  Exact for points on the surface at heights
+    inside [0, z0]; near the pinched ends it overestimates the distance, which is why
+    the fits use only the middle of each segment.
+
+    Parameters
+    ----------
+    local : (N, 3) array
+        Points in the segment frame, metres.
+    params : (N, 5) or (5,) array
+        [x0, y0, z0, d, s] per point (or one row for all).
+
+    Returns
+    -------
+    (N,) array, metres.
+    """
+    P = np.asarray(params, dtype=np.float64)
+    if P.ndim == 1:
+        P = P[None]
+    x, y, z = local[:, 0], local[:, 1], local[:, 2]
+    x0, y0, z0, d, s = P[:, 0], P[:, 1], P[:, 2], P[:, 3], P[:, 4]
+    rho = np.hypot(x, y)
+    e = np.hypot(x / x0, y / y0)
+    a = _profile_a(z, z0, d, s)
+    # surface radius in the point's direction: a * rho / e (= a * x0 along x, a * y0 along y)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r_s = np.where(e > 1e-12, a * rho / np.maximum(e, 1e-12), a * np.minimum(x0, y0))
+    return rho + offset_m - r_s
+
+
+def _boundary(vox) -> np.ndarray:
+    """(N,) bool: voxels with at least one of their 6 neighbours empty."""
+    ijk = vox.indices.astype(np.int64) + 1
+    dims = np.array(vox.grid_shape, dtype=np.int64) + 2
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    keys = np.sort(key)
+    out = np.zeros(len(key), dtype=bool)
+    for dv in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)):
+        nb = ((ijk[:, 0] + dv[0]) * dims[1] + ijk[:, 1] + dv[1]) * dims[2] + ijk[:, 2] + dv[2]
+        pos = np.searchsorted(keys, nb)
+        pos = np.minimum(pos, len(keys) - 1)
+        out |= keys[pos] != nb
+    return out
+
+
+# chain label (chains.CHAINS) -> candidate segments
+_CHAIN_SEGS = {0: (0,), 1: (1, 2), 2: (3, 4, 5), 3: (6, 7, 8), 4: (9, 10, 11), 5: (12, 13, 14)}
+
+
+def _assign_segments(model: BodyModel, pose: Pose, P: np.ndarray, chain: np.ndarray) -> np.ndarray:
+    """Segment of each point: among its chain's segments, the one whose axis (joint to
+    the end of its super-quadric) is nearest; -1 where the chain label is -1."""
+    T = model.forward_kinematics(pose)
+    z0 = model.shape_array[:, 2]
+    seg = np.full(len(P), -1, dtype=np.int64)
+    for ch, cands in _CHAIN_SEGS.items():
+        m = chain == ch
+        if not m.any():
+            continue
+        if len(cands) == 1:
+            seg[m] = cands[0]
+            continue
+        Q = P[m]
+        D = []
+        for i in cands:
+            loc = (Q - T[i, :3, 3]) @ T[i, :3, :3]
+            zc = np.clip(loc[:, 2], 0.0, z0[i])
+            D.append(np.hypot(np.hypot(loc[:, 0], loc[:, 1]), loc[:, 2] - zc))
+        seg[m] = np.asarray(cands)[np.argmin(np.stack(D), axis=0)]
+    return seg
+
+
+@dataclass
+class _FrameVox:
+    P: np.ndarray          # (N, 3) boundary voxel centres, metres
+    chain: np.ndarray      # (N,) chain labels
+    seg: np.ndarray        # (N,) segment per voxel (current assignment)
+
+
+def _frame_vox(result, max_points: int = 1500, seed: int = 0) -> _FrameVox:
+    """A key frame's registered boundary voxels (at most ``max_points``, an evenly drawn
+    subset: the residuals are means, and the fit's cost grows with the points)."""
+    vox = result.voxels
+    b = np.flatnonzero(_boundary(vox) & (result.labels >= 0))
+    if len(b) > max_points:
+        b = np.sort(np.random.default_rng(seed).choice(b, max_points, replace=False))
+    return _FrameVox(vox.centres[b], np.asarray(result.labels)[b], np.zeros(len(b), dtype=np.int64))
+
+
+def _local_points(T: np.ndarray, P: np.ndarray, seg: np.ndarray) -> np.ndarray:
+    """Points in their segments' frames for (B, 15, 4, 4) transforms: (B, N, 3)."""
+    R = T[:, :, :3, :3][:, seg]                         # (B, N, 3, 3)
+    t = T[:, :, :3, 3][:, seg]                          # (B, N, 3)
+    return np.einsum("bnji,bnj->bni", R, P[None] - t)
+
+
+def _mid_mask(local: np.ndarray, z0: np.ndarray) -> np.ndarray:
+    u = local[..., 2] / z0
+    return (u > _MID[0]) & (u < _MID[1])
+
+
+def _fit_pose_to_voxels(model: BodyModel, fv: _FrameVox, pose: Pose, offset_m: float,
+                        joints_j3: np.ndarray | None = None, joint_weight: float = 0.1,
+                        hinge_weight: float = 0.05, iterations: int = 25) -> tuple[Pose, float]:
+    """The pose minimising the voxel-model fitting error of one key frame (segment
+    assignment fixed), with a weak pull towards the skeleton's joints."""
+    sh = model.shape_array
+    T0 = model.forward_kinematics(pose)[None]
+    loc0 = _local_points(T0, fv.P, fv.seg)[0]
+    use = _mid_mask(loc0, sh[fv.seg, 2])
+    P, seg = fv.P[use], fv.seg[use]
+    prm = sh[seg]
+    n_vox = max(len(P), 1)
+    vw = 1.0 / math.sqrt(n_vox)
+    jw = None
+    if joints_j3 is not None:
+        ok = np.all(np.isfinite(joints_j3), axis=1)
+        Jt = np.where(ok[:, None], joints_j3, 0.0)
+        jw = joint_weight * ok[:, None] / math.sqrt(max(ok.sum(), 1))
+    p0 = np.concatenate([pose.root_translation, pose.rotations.ravel()])
+
+    def fun(X):
+        B = len(X)
+        tr, rot = X[:, :3], X[:, 3:].reshape(B, _N, 3)
+        T = model.forward_kinematics_batch(tr, rot)
+        loc = _local_points(T, P, seg)
+        r = radial_residuals(loc.reshape(-1, 3), np.tile(prm, (B, 1)), offset_m).reshape(B, -1) * vw
+        parts = [r, hinge_weight * rot[:, _HINGES, 1:].reshape(B, -1) / math.sqrt(8.0),
+                 0.01 * (X[:, 3:] - p0[None, 3:]) / math.sqrt(45.0)]
+        if jw is not None:
+            Jm = model.joints_from_transforms(T)
+            parts.append(((Jm - Jt[None]) * jw[None]).reshape(B, -1))
+        return np.concatenate(parts, axis=1)
+
+    p, _ = _lm(fun, p0, iterations=iterations)
+    new = Pose(p[:3], p[3:].reshape(_N, 3))
+    T = model.forward_kinematics(new)[None]
+    r = radial_residuals(_local_points(T, P, seg)[0], prm, offset_m)
+    return new, float(np.sqrt(np.mean(r ** 2))) if r.size else 0.0
+
+
+def _fk_offsets(rests: np.ndarray, offs: np.ndarray, tr: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """Forward kinematics with per-pose joint offsets: (B, 15, 3) offsets, (B, 3)
+    translations, (B, 15, 3) rotation vectors -> (B, 15, 4, 4)."""
+    B = len(rot)
+    local = rests[None] @ rotvec_to_matrix(rot)
+    W = np.empty((B, _N, 3, 3))
+    o = np.empty((B, _N, 3))
+    W[:, 0] = local[:, 0]
+    o[:, 0] = tr + offs[:, 0]
+    for i in range(1, _N):
+        p = PARENTS[i]
+        W[:, i] = W[:, p] @ local[:, i]
+        o[:, i] = o[:, p] + np.einsum("bij,bj->bi", W[:, p], offs[:, i])
+    T = np.zeros((B, _N, 4, 4))
+    T[:, :, :3, :3] = W
+    T[:, :, :3, 3] = o
+    T[:, :, 3, 3] = 1.0
+    return T
+
+
+def _fit_offsets_to_voxels(model: BodyModel, frames: list[_FrameVox], poses: list[Pose],
+                           offset_m: float, symmetric: bool, prior_m: float = 0.002,
+                           relax: float = 1.0, fit_shoulders: bool = False) -> BodyModel:
+    """Joint locations (bone lengths, shoulder / hip / neck positions) that minimise the
+    voxel-model error over all key frames, the poses fixed: where a bent limb's two
+    segments lie in the voxels says where its joint is."""
+    names, q0, M, c = _offset_map(model, symmetric)
+    nq = len(q0)
+    rests = np.stack([sg.rest for sg in model.segments])
+    sh = model.shape_array
+    off_cur = model.offset_array
+    K = len(frames)
+    tr = np.stack([p.root_translation for p in poses])
+    rot = np.stack([p.rotations for p in poses])
+    # the points (segment middles at the current model) of all frames together
+    T0 = model.forward_kinematics_batch(tr, rot)
+    Ps, Ss, Fs = [], [], []
+    for k, fv in enumerate(frames):
+        loc = _local_points(T0[k:k + 1], fv.P, fv.seg)[0]
+        m = _mid_mask(loc, sh[fv.seg, 2])
+        Ps.append(fv.P[m]); Ss.append(fv.seg[m]); Fs.append(np.full(int(m.sum()), k))
+    P, seg, fr = np.concatenate(Ps), np.concatenate(Ss), np.concatenate(Fs)
+    if len(P) < 50:
+        return model
+    kid = np.array([[k for k, p in enumerate(PARENTS) if p == i][0] if
+                    len([k for k, p in enumerate(PARENTS) if p == i]) == 1 and i != 0 else -1
+                    for i in range(_N)])
+    vw = 1.0 / math.sqrt(len(P))
+    pw = np.full(nq, prior_m)
+    if not fit_shoulders:
+        pw[[names.index(n) for n in _SHOULDER_Q]] = 1.0
+
+    def fun(Q):
+        B = len(Q)
+        offs = (c[None] + Q @ M.T).reshape(B, _N, 3)
+        T = _fk_offsets(rests, np.repeat(offs, K, axis=0), np.tile(tr, (B, 1)),
+                        np.tile(rot, (B, 1, 1))).reshape(B, K, _N, 4, 4)
+        R = T[:, fr, seg, :3, :3]                      # (B, N, 3, 3)
+        t = T[:, :, :, :3, 3][:, fr, seg]            # (B, N, 3)
+        loc = np.einsum("bnji,bnj->bni", R, P[None] - t)
+        z0 = np.repeat(sh[None, :, 2], B, axis=0)
+        has = kid >= 0
+        z0[:, has] += (np.linalg.norm(offs[:, kid[has]], axis=2)
+                       - np.linalg.norm(off_cur[kid[has]], axis=1)[None])
+        z0[:, 0] += offs[:, _S["neck"], 2] - off_cur[_S["neck"], 2]
+        prm = np.repeat(sh[None, seg], B, axis=0)
+        prm[:, :, 2] = z0[:, seg]
+        r = radial_residuals(loc.reshape(-1, 3), prm.reshape(-1, 5), offset_m).reshape(B, -1) * vw
+        return np.concatenate([r, pw[None] * (Q - q0[None])], axis=1)
+
+    q, _ = _lm(fun, q0, iterations=15)
+    q = q0 + relax * (q - q0)
+    return _model_with_offsets(model, (c + M @ q).reshape(_N, 3))
+
+
+def _segment_locals(model, frames: list[_FrameVox], poses: list[Pose]):
+    """All key frames' boundary voxels in their segments' frames: (local (N,3), seg (N,))."""
+    L, S = [], []
+    for fv, pose in zip(frames, poses):
+        T = model.forward_kinematics(pose)[None]
+        L.append(_local_points(T, fv.P, fv.seg)[0])
+        S.append(fv.seg)
+    return np.concatenate(L), np.concatenate(S)
+
+
+def _fit_shapes(model: BodyModel, frames, poses, offset_m: float, init: bool,
+                ref: np.ndarray | None = None) -> BodyModel:
+    """Super-quadric x0, y0 and taper s of every segment that minimise the voxel-model
+    error over all key frames (poses fixed); the end segments' (head, hands, feet)
+    lengths z0 from their voxels' extent.  With ``init``: the closed-form start (radii
+    from the mean squared coordinates over the segment's middle)."""
+    local, seg = _segment_locals(model, frames, poses)
+    sh = model.shape_array
+    for i in range(_N):
+        loc = local[seg == i]
+        if len(loc) < 20:
+            continue
+        x0, y0, z0, d, s = sh[i]
+        kids = [k for k, p in enumerate(PARENTS) if p == i]
+        if not kids and i != 0:
+            # end segment: length from the voxels' extent along its axis
+            zz = loc[:, 2][(np.hypot(loc[:, 0], loc[:, 1]) < 2.5 * max(x0, y0))]
+            if zz.size > 10:
+                z_hi = float(np.percentile(zz, 99.0)) + offset_m
+                z0 = float(np.clip(z_hi, 0.6 * z0, 1.5 * z0))
+        m = (loc[:, 2] > _MID[0] * z0) & (loc[:, 2] < _MID[1] * z0)
+        q = loc[m]
+        if len(q) < 12:
+            sh[i, 2] = z0
+            continue
+        if init:
+            a = _profile_a(q[:, 2], z0, d, s)
+            ok = a > 0.3
+            rho = np.hypot(q[:, 0], q[:, 1]) + offset_m
+            c = q[:, :2] * (rho / np.maximum(np.hypot(q[:, 0], q[:, 1]), 1e-9))[:, None]
+            # on an ellipse with semi-axes a x0, a y0 sampled evenly in angle,
+            # mean (x / a)^2 = x0^2 / 2
+            x0 = float(np.sqrt(2.0 * np.mean((c[ok, 0] / a[ok]) ** 2)))
+            y0 = float(np.sqrt(2.0 * np.mean((c[ok, 1] / a[ok]) ** 2)))
+        z0c, dc = z0, d
+
+        def fun(X):
+            out = []
+            for x in X:
+                prm = np.array([x[0], x[1], z0c, dc, x[2]])
+                out.append(radial_residuals(q, prm, offset_m))
+            R = np.stack(out) / math.sqrt(len(q))
+            pri = 0.002 * (X[:, 2:3] - s)       # a weak pull keeps the taper sensible
+            return np.concatenate([R, pri], axis=1)
+
+        X0 = np.array([max(x0, 0.005), max(y0, 0.005), s])
+        if kids or i == 0:
+            X, _ = _lm(fun, X0, iterations=30)
+        else:
+            # end segments (head, hands, feet): too few voxels to tell a taper; radii only
+            X2, _ = _lm(lambda Y: fun(np.concatenate([Y, np.full((len(Y), 1), s)], axis=1)),
+                        X0[:2], iterations=30)
+            X = np.array([X2[0], X2[1], s])
+        X[:2] = np.clip(X[:2], 0.004, 0.5)
+        if ref is not None:
+            # stay within a broad range of the average body's radii at this stature
+            # (thin 0.5x .. heavy 1.8x; head, hands and feet, whose voxels are few, 0.7x .. 1.4x)
+            lo, hi = (0.5, 1.8) if (kids or i == 0) else (0.7, 1.4)
+            X[:2] = np.clip(X[:2], lo * ref[i, :2], hi * ref[i, :2])
+        X[2] = float(np.clip(X[2], -0.95, 3.0))
+        sh[i] = (X[0], X[1], z0, d, X[2])
+    return model.with_shape_array(sh)
+
+
+def fit_voxel_model(model: BodyModel, results: Sequence, poses: list[Pose],
+                    config: AcquisitionConfig = AcquisitionConfig(), *, progress=None):
+    """Initial super-quadrics from the registered voxels, then the pose <-> shape loop
+    (paper Figure 10).  Returns (model, poses, rms residual metres, history, the model
+    of the initial super-quadric estimate)."""
+    h = float(results[0].voxels.voxel_size)
+    off = config.surface_offset_voxels * h
+    frames = [_frame_vox(r) for r in results]
+    joints = [r.joints for r in results]
+    for fv, pose in zip(frames, poses):
+        fv.seg = _assign_segments(model, pose, fv.P, fv.chain)
+    ref = model.shape_array           # the average body of the skeleton stage's stature
+    model = _fit_shapes(model, frames, poses, off, init=True, ref=ref)
+    initial = model
+    history = []
+    rms_prev = math.inf
+    rms = math.inf
+    for it in range(max(config.shape_iterations, 1)):
+        new_poses, errs = [], []
+        for fv, pose, J in zip(frames, poses, joints):
+            fv.seg = _assign_segments(model, pose, fv.P, fv.chain)
+            p, e = _fit_pose_to_voxels(model, fv, pose, off, J,
+                                       joint_weight=0.1 if it == 0 else 0.02)
+            new_poses.append(p)
+            errs.append(e)
+        poses = new_poses
+        if config.voxel_joints:
+            model = _fit_offsets_to_voxels(model, frames, poses, off, config.symmetric, relax=1.5,
+                                           fit_shoulders=config.fit_shoulders)
+        model = _fit_shapes(model, frames, poses, off, init=False, ref=ref)
+        # residual of the final model over the segments' middles
+        local, seg = _segment_locals(model, frames, poses)
+        sh = model.shape_array
+        m = _mid_mask(local, sh[seg, 2])
+        r = radial_residuals(local[m], sh[seg[m]], off)
+        rms = float(np.sqrt(np.mean(r ** 2))) if r.size else 0.0
+        history.append(rms)
+        if progress:
+            progress(1)
+        if rms_prev - rms < config.tolerance_m:
+            break
+        rms_prev = rms
+    return model, poses, rms, history, initial
+
+
+# --------------------------------------------------------------------------------------
+# The whole acquisition
+# --------------------------------------------------------------------------------------
+
+def _rejections(results: Sequence) -> dict:
+    out: dict = {}
+    for r in results:
+        if r is None:
+            reason = "no voxels (empty visual hull)"
+        elif r.ok:
+            continue
+        else:
+            reason = _reason_kind(r.reason or "not registered")
+        out[reason] = out.get(reason, 0) + 1
+    return out
+
+
+def _reason_kind(reason: str) -> str:
+    """A bottom-up rejection reason without its numbers (the part before a colon, with
+    parenthesised details dropped), so that like reasons count together."""
+    import re
+
+    head = reason.split(":", 1)[0]
+    return re.sub(r"\s*\([^)]*\)", "", head).strip() or reason
+
+
+def _too_few(n_ok: int, n_total: int, need: int, rejected: dict, where: str = "") -> AcquisitionError:
+    lines = [f"{where}model acquisition needs at least {need} key frames where bottom-up "
+             f"registration succeeded; found {n_ok} of {n_total} frames."]
+    if rejected:
+        lines.append("Frames were rejected because:")
+        for reason, c in sorted(rejected.items(), key=lambda kv: -kv[1]):
+            lines.append(f"  {c:4d} x {reason}")
+    lines.append("Use a take where the subject holds the arms and legs away from the body "
+                 "for a while (a range-of-motion start), examine more frames "
+                 "([acquisition] frame_stride = 1), or lower [acquisition] min_key_frames.")
+    return AcquisitionError("\n".join(lines))
+
+
+def acquire(results: Sequence, config: AcquisitionConfig = AcquisitionConfig(), *,
+            progress=None, frame_numbers: Sequence[int] | None = None) -> Acquisition:
+    """Acquire the subject's body model from bottom-up results (paper Section 3, Figure 7).
+
+    Parameters
+    ----------
+    results : sequence of BottomUpResult (None for frames without voxels)
+    config : AcquisitionConfig
+    progress : callable(int), optional
+        Called with a number of steps done (a progress bar's ``update``); the total is
+        :func:`progress_total`.
+    frame_numbers : sequence of int, optional
+        Take frame number of each result (default 0, 1, ...).
+
+    Returns
+    -------
+    Acquisition
+
+    Raises
+    ------
+    AcquisitionError
+        Fewer than ``config.min_key_frames`` registered frames.
+    """
+    with _one_blas_thread():
+        return _acquire(list(results), config, progress, frame_numbers)
+
+
+def _one_blas_thread():
+    """Small dense solves are many times faster on one BLAS thread than on several."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:                                    # pragma: no cover
+        import contextlib
+        return contextlib.nullcontext()
+    return threadpool_limits(1)
+
+
+def _ankles_from_floor(J: np.ndarray, results: Sequence) -> np.ndarray:
+    """Key-frame ankles of feet standing on the floor, from the floor.
+
+    The visual hull swells above the foot (the wedge between the shin and the toes that
+    no camera sees into), which lifts the bottom-up ankle.  Where a leg's lowest voxel
+    lies on the floor (the lowest voxel of all key frames), its ankle is put on the line
+    knee -> ankle at ``ankle_height`` (anthropometric ratio of the stature estimated from
+    the limbs) above the floor, if that moves it by less than 8 cm.
+    """
+    J = np.array(J)
+    h = float(results[0].voxels.voxel_size)
+    floor = min(float(r.voxels.centres[:, 2].min()) for r in results) - 0.5 * h
+    H = stature_from_limbs(J)
+    ah = _AR["ankle_height"] * H
+    for k, r in enumerate(results):
+        P = r.voxels.centres
+        lab = np.asarray(r.labels)
+        for chain, knee, ankle in ((4, "r_knee", "r_ankle"), (5, "l_knee", "l_ankle")):
+            m = lab == chain
+            if not m.any() or P[m, 2].min() - 0.5 * h - floor > 1.5 * h:
+                continue
+            a, b = J[k, _J[knee]], J[k, _J[ankle]]
+            if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+                continue
+            u = (b - a) / max(np.linalg.norm(b - a), 1e-9)
+            if u[2] > -0.7:                       # the shank is not near vertical
+                continue
+            t = (floor + ah - a[2]) / u[2]
+            cand = a + u * t
+            if np.linalg.norm(cand - b) < 0.08:
+                J[k, _J[ankle]] = cand
+    return J
+
+
+def _acquire(results, config, progress, frame_numbers) -> Acquisition:
+    rejected = _rejections(results)
+    keys = select_key_frames(results, config.n_key_frames)
+    n_ok = sum(1 for r in results if r is not None and r.ok)
+    if len(keys) < config.min_key_frames:
+        raise _too_few(n_ok, len(results), config.min_key_frames, rejected)
+    frames = list(range(len(results))) if frame_numbers is None else [int(f) for f in frame_numbers]
+    kres = [results[k] for k in keys]
+    J = np.stack([r.joints for r in kres])
+    # an elbow or knee placed at its anthropometric fraction of the chain ("ratio": the
+    # limb showed neither a pinch nor a bend there) is a guess, not a measurement
+    for k, r in enumerate(kres):
+        methods = getattr(r.skeleton, "methods", {}) or {}
+        for name, how in methods.items():
+            if how == "ratio" and name in ("r_elbow", "l_elbow", "r_knee", "l_knee"):
+                J[k, _J[name]] = np.nan
+    if config.floor_ankles:
+        J = _ankles_from_floor(J, kres)
+    model, poses, skel_rms, H0, hist_s, keep = fit_skeleton_model(J, config, progress=progress)
+    if not keep.all():
+        rejected = dict(rejected)
+        rejected["skeleton far from any body-model pose (key frame dropped)"] = int((~keep).sum())
+        keys = [k for k, ok in zip(keys, keep) if ok]
+        kres = [r for r, ok in zip(kres, keep) if ok]
+    skel_poses = poses
+    model, poses, rms, hist_v, initial = fit_voxel_model(model, kres, poses, config, progress=progress)
+    return Acquisition(model=model, key_frames=keys, poses=poses, stature_m=model.stature,
+                       stature_estimate_m=H0, skeleton_residual_m=skel_rms, residual_m=rms,
+                       rejected=rejected, n_frames=len(results),
+                       history={"skeleton": hist_s, "voxels": hist_v},
+                       frames=[frames[k] for k in keys], initial_model=initial,
+                       skeleton_poses=skel_poses, n_registered=n_ok)
+
+
+def progress_total(config: AcquisitionConfig = AcquisitionConfig()) -> int:
+    """Steps :func:`acquire` reports at most (stature search, skeleton and shape rounds)."""
+    return config.stature_steps + config.skeleton_iterations + max(config.shape_iterations, 1)
+
+
+# --------------------------------------------------------------------------------------
+# A take, end to end (``mocap acquire TAKE --out DIR``)
+# --------------------------------------------------------------------------------------
+
+def _bar(total: int, desc: str, enabled: bool):
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:                                    # pragma: no cover
+        return None
+    return tqdm(total=total, desc=desc, unit="step", leave=True)
+
+
+def _commit_dir(tmp, out) -> None:
+    """Move everything in ``tmp`` into ``out`` (replacing same-named entries), then
+    remove ``tmp``; a fresh ``out`` is a single rename."""
+    import os
+    import shutil
+    from pathlib import Path
+
+    tmp, out = Path(tmp), Path(out)
+    if not out.exists():
+        os.replace(tmp, out)
+        return
+    for entry in tmp.iterdir():
+        dest = out / entry.name
+        if dest.is_dir() and not dest.is_symlink():
+            shutil.rmtree(dest)
+        elif dest.exists() or dest.is_symlink():
+            dest.unlink()
+        os.replace(entry, dest)
+    tmp.rmdir()
+
+
+def acquire_prepared(prep, config: AcquisitionConfig | None = None, *, progress=None,
+                     bars: bool = False) -> Acquisition:
+    """Acquire the body model of a prepared take (:func:`mocap.core.pipeline.prepare_take`).
+
+    Runs silhouettes, the visual hull and bottom-up on every ``frame_stride``-th frame of
+    the take's selection (at most ``max_frames``), then :func:`acquire`.  The result keeps
+    the bottom-up results and the take so that :meth:`Acquisition.write` can draw the
+    report.
+
+    Parameters
+    ----------
+    prep : PreparedTake
+    config : AcquisitionConfig, optional
+        Default: ``prep.config.acquisition``.
+    progress : callable(fraction, message=""), optional
+        Called with the fraction done (0..1).
+    bars : bool
+        Show tqdm progress bars on stderr.
+
+    Raises
+    ------
+    AcquisitionError
+        Too few registered frames (the message counts the bottom-up rejection reasons).
+    """
+    from pathlib import Path
+
+    from .pipeline import frame_stages
+
+    acfg: AcquisitionConfig = config if config is not None else prep.config.acquisition
+    frames = list(prep.frames)[::acfg.frame_stride]
+    if acfg.max_frames:
+        frames = frames[:acfg.max_frames]
+    results, numbers = [], []
+    bar = _bar(len(frames), "bottom-up", bars)
+    try:
+        for j, fr in enumerate(frame_stages(prep, frames)):
+            results.append(fr.bottom_up)
+            numbers.append(fr.frame)
+            n_ok = sum(1 for r in results if r is not None and r.ok)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(registered=n_ok)
+            if progress is not None:
+                progress(0.6 * (j + 1) / max(len(frames), 1), f"bottom-up: {n_ok} registered")
+    finally:
+        if bar is not None:
+            bar.close()
+    n_ok = sum(1 for r in results if r is not None and r.ok)
+    if n_ok < acfg.min_key_frames:
+        raise _too_few(n_ok, len(results), acfg.min_key_frames, _rejections(results),
+                       where=f"{Path(str(prep.take.path))}: ")
+    total = progress_total(acfg)
+    done = [0]
+    bar = _bar(total, "acquisition", bars)
+
+    def step(n=1):
+        done[0] += n
+        if bar is not None:
+            bar.update(n)
+        if progress is not None:
+            progress(0.6 + 0.4 * min(done[0] / total, 1.0), "model acquisition")
+
+    try:
+        acq = acquire(results, acfg, progress=step, frame_numbers=numbers)
+    finally:
+        if bar is not None:
+            bar.close()
+    object.__setattr__(acq, "_results", results)
+    object.__setattr__(acq, "_prep", prep)
+    object.__setattr__(acq, "_config", acfg)
+    return acq
+
+
+def _write_acquisition(acq: Acquisition, out_dir) -> dict:
+    """Write model.json, poses.json (key frames), summary.txt and report/ into
+    ``out_dir`` (which must exist); returns {name: path}."""
+    from pathlib import Path
+
+    from .pipeline import read_frame
+    from .poses_io import PoseSequence, write_poses_json
+
+    out = Path(out_dir)
+    prep = getattr(acq, "_prep", None)
+    results = getattr(acq, "_results", None)
+    acfg = getattr(acq, "_config", None) or AcquisitionConfig()
+    fps = float(getattr(prep.take, "fps", 30.0) or 30.0) if prep is not None else 30.0
+    written = {"model": acq.model.save_json(out / "model.json") or out / "model.json"}
+    written["poses"] = write_poses_json(out / "poses.json", PoseSequence.from_poses(
+        acq.poses, frames=acq.frames, fps=fps))
+    (out / "summary.txt").write_text(acq.summary() + "\n")
+    written["summary"] = out / "summary.txt"
+    if acfg.report_frames and results is not None:
+        from .acquisition_report import model_over_images, plot_model_over_voxels
+        from .report_images import save_png
+
+        rep = out / "report"
+        rep.mkdir(exist_ok=True)
+        n = min(acfg.report_frames, len(acq.key_frames))
+        pick = np.unique(np.linspace(0, len(acq.key_frames) - 1, n).round().astype(int))
+        written["report_voxels"] = plot_model_over_voxels(
+            acq.model, [acq.poses[i] for i in pick], [results[acq.key_frames[i]] for i in pick],
+            rep / "acquisition_model_over_voxels.png",
+            titles=[f"frame {acq.frames[i]}" for i in pick], initial_model=acq.initial_model,
+            initial_poses=[acq.skeleton_poses[i] for i in pick])
+        if prep is not None:
+            for i in pick:
+                f = acq.frames[i]
+                imgs = read_frame(prep.take, f, prep.scale)
+                sheet = model_over_images(acq.model, acq.poses[i], prep.rig, imgs, title=f"frame {f}")
+                written[f"report_images_{f}"] = save_png(rep / f"acquisition_model_{f:06d}.png", sheet)
+    return written
+
+
+def acquire_take(take_path, out_dir, config=None, *, progress: bool = True) -> Acquisition:
+    """Acquire the body model of a take and write it (``mocap acquire TAKE --out DIR``).
+
+    :func:`acquire_prepared` on the take, then, all at once at the end (written into a
+    temporary folder beside ``out_dir``, then moved in, replacing same-named entries):
+
+    * ``out_dir/model.json`` (:meth:`BodyModel.save_json`),
+    * ``out_dir/poses.json``: the key-frame poses (:mod:`mocap.core.poses_io`),
+    * ``out_dir/summary.txt``: :meth:`Acquisition.summary`,
+    * ``out_dir/report/``: ``acquisition_model_over_voxels.png`` (Figure 10-like: voxels,
+      initial and final model, skeleton vs model joints for some key frames) and
+      ``acquisition_model_NNNNNN.png`` (the model drawn over every camera's image).
+
+    Parameters
+    ----------
+    take_path : path
+    out_dir : path
+    config : Config, optional
+        The whole configuration (:func:`mocap.core.config.load_config`); default: the
+        packaged ``mocap.toml``.
+    progress : bool
+        Show progress bars (tqdm) on stderr.
+
+    Raises
+    ------
+    AcquisitionError
+        Too few registered frames (the message counts the bottom-up rejection reasons);
+        nothing is written then.
+    """
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from .config import load_config
+    from .pipeline import prepare_take
+
+    cfg = config if config is not None else load_config()
+    prep = prepare_take(take_path, cfg)
+    try:
+        acq = acquire_prepared(prep, cfg.acquisition, bars=progress)
+        out = Path(out_dir)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+        try:
+            _write_acquisition(acq, tmp)
+            _commit_dir(tmp, out)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+    finally:
+        if hasattr(prep.take, "close"):
+            prep.take.close()
+    return acq

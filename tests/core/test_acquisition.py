@@ -1,0 +1,174 @@
+"""Model acquisition (paper Section 3, Figures 7, 9, 10) against ground truth."""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from mocap.core import acquisition as A
+from mocap.core.body_model import JOINT_ANGLES, Pose, SuperQuadric, default_model, joint_angles_deg
+from mocap.core.bottomup import bottom_up, key_poses, voxelize_body
+from mocap.core.errors import ConfigError, MocapError
+
+# angles that joint centres alone do not determine (the feet, the head on the neck)
+_FREE = {"r_ankle_dorsiflexion", "l_ankle_dorsiflexion", "neck_rotation", "neck_flexion",
+         "neck_lateral_bend"}
+
+
+def _angle_errors(a: Pose, b: Pose, skip=()) -> np.ndarray:
+    x, y = joint_angles_deg(a), joint_angles_deg(b)
+    return np.array([abs(x[k] - y[k]) for k in JOINT_ANGLES if k not in skip])
+
+
+@pytest.fixture(scope="module")
+def model():
+    return default_model(1.72, 1.05)
+
+
+def test_fit_pose_to_joints_recovers_ground_truth(model):
+    for pose in key_poses(model, 4, seed=11):
+        fit, rms = A.fit_pose_to_joints(model, model.joints(pose))
+        assert rms < 1e-4
+        assert np.max(np.linalg.norm(model.joints(fit) - model.joints(pose), axis=1)) < 3e-4
+        err = _angle_errors(pose, fit, _FREE)
+        assert np.median(err) < 0.05 and err.max() < 2.0, err
+
+
+def test_fit_pose_to_joints_robust_to_bad_start_missing_joints_and_noise(model):
+    rng = np.random.default_rng(3)
+    pose = key_poses(model, 1, seed=2)[0]
+    J = model.joints(pose) + rng.normal(0, 0.01, (15, 3))
+    J[5] = np.nan                                             # a wrist not seen
+    bad = Pose(pose.root_translation + [0.4, -0.3, 0.2], np.full((15, 3), 0.7))
+    fit, rms = A.fit_pose_to_joints(model, J, initial=bad)
+    ok = np.isfinite(J[:, 0])
+    d = np.linalg.norm(model.joints(fit)[ok] - J[ok], axis=1)
+    assert rms < 0.015 and d.max() < 0.04
+    # the pose it found is the true one up to the noise: the trunk's heading and the
+    # limbs' directions
+    assert np.linalg.norm(model.joints(fit)[ok] - model.joints(pose)[ok], axis=1).mean() < 0.02
+    assert abs(joint_angles_deg(fit)["trunk_rotation"] - joint_angles_deg(pose)["trunk_rotation"]) < 5
+
+
+def test_fit_pose_to_joints_without_trunk_joints_searches_headings(model):
+    pose = key_poses(model, 1, seed=7)[0]
+    J = model.joints(pose)
+    J[[3, 6]] = np.nan                                        # no shoulders: no trunk frame
+    fit, rms = A.fit_pose_to_joints(model, J)
+    assert rms < 0.01
+
+
+def test_radial_residuals_match_the_exact_surface_distance():
+    sq = SuperQuadric(0.05, 0.035, 0.4, 4.0, -0.4)
+    rng = np.random.default_rng(0)
+    z = rng.uniform(0.15, 0.85, 400) * sq.z0
+    th = rng.uniform(0, 2 * np.pi, 400)
+    a = sq.profile(z)
+    on = np.stack([a * sq.x0 * np.cos(th), a * sq.y0 * np.sin(th), z], axis=1)
+    r = A.radial_residuals(on, sq.params)
+    assert np.abs(r).max() < 1e-9
+    assert np.abs(sq.distance(on)).max() < 1e-4
+    # moved 5 mm out (or in) along the radius: the radial residual is +-5 mm, the exact
+    # distance a little less (the surface is not perpendicular to the radius)
+    u = on[:, :2] / np.linalg.norm(on[:, :2], axis=1, keepdims=True)
+    for delta in (0.005, -0.005):
+        p = on.copy()
+        p[:, :2] += delta * u
+        r = A.radial_residuals(p, sq.params)
+        exact = sq.distance(p)
+        assert np.allclose(r, delta, atol=1e-9)
+        assert np.all(np.sign(exact) == np.sign(delta))
+        assert np.all(np.abs(exact) <= abs(delta) + 1e-6) and np.all(np.abs(exact) > 0.5 * abs(delta))
+    # the offset (boundary voxel centres lie inside the surface) adds to the distance
+    assert np.allclose(A.radial_residuals(on, sq.params, 0.01), 0.01)
+
+
+def test_stature_from_limbs_on_exact_skeletons(model):
+    J = np.stack([model.joints(p) for p in key_poses(model, 3, seed=1)])
+    assert abs(A.stature_from_limbs(J) - 1.72) < 0.02
+
+
+def _fake(ok: bool, joints=None, reason=""):
+    return SimpleNamespace(ok=ok, reason=reason, skeleton=object() if ok else None,
+                           joints=joints if joints is not None else np.full((15, 3), np.nan))
+
+
+def test_select_key_frames_spreads_over_time_and_pose(model):
+    poses = key_poses(model, 6, seed=4)
+    res = []
+    for i in range(60):
+        if i % 7 == 3:
+            res.append(_fake(False, reason="a limb touches the trunk"))
+        else:
+            # long runs of one pose: the chosen frames must cover all six poses
+            res.append(_fake(True, model.joints(poses[(i // 10) % 6])))
+    keys = A.select_key_frames(res, 6)
+    assert keys == sorted(keys) and len(keys) == 6
+    assert all(res[k].ok for k in keys)
+    assert sorted({k // 10 for k in keys}) == list(range(6))
+    assert A.select_key_frames(res[:5], 20) == [0, 1, 2, 4]
+
+
+def test_too_few_key_frames_is_a_clear_error(model):
+    res = [_fake(False, reason="chains do not attach as legs")] * 7 + \
+          [_fake(False, reason="a limb touches the trunk")] * 2 + [None] + \
+          [_fake(True, model.joints(model.standing_pose()))] * 2
+    with pytest.raises(A.AcquisitionError) as e:
+        A.acquire(res, A.AcquisitionConfig(min_key_frames=5))
+    msg = str(e.value)
+    assert isinstance(e.value, MocapError)
+    assert "found 2 of 12 frames" in msg
+    assert "7 x chains do not attach as legs" in msg and "2 x a limb touches the trunk" in msg
+    assert "1 x no voxels" in msg
+
+
+def test_config_is_validated():
+    with pytest.raises(ConfigError):
+        A.AcquisitionConfig(min_key_frames=30, n_key_frames=20)
+    with pytest.raises(ConfigError):
+        A.AcquisitionConfig(frame_stride=0)
+
+
+def test_commit_dir_replaces_only_what_it_writes(tmp_path):
+    out = tmp_path / "out"
+    (out / "report").mkdir(parents=True)
+    (out / "report" / "old.png").write_text("old")
+    (out / "keep.txt").write_text("mine")
+    tmp = tmp_path / ".out.tmp"
+    (tmp / "report").mkdir(parents=True)
+    (tmp / "model.json").write_text("{}")
+    (tmp / "report" / "new.png").write_text("new")
+    A._commit_dir(tmp, out)
+    assert not tmp.exists()
+    assert (out / "keep.txt").read_text() == "mine" and (out / "model.json").exists()
+    assert sorted(p.name for p in (out / "report").iterdir()) == ["new.png"]
+
+
+def test_acquire_from_synthetic_voxels_recovers_the_body():
+    """Key poses of a subject whose proportions differ from the average (long forearms,
+    short thighs, heavier build), voxelised at 2 cm, through bottom-up and acquisition."""
+    true = default_model(1.66, 1.15)
+    o = true.offset_array.copy()
+    o[[4, 7], 2] *= 1.05          # upper arms (elbow offsets)
+    o[[10, 13], 2] *= 0.96        # thighs (knee offsets)
+    true = A._model_with_offsets(true, o)
+    poses = key_poses(true, 8, seed=21, voxel_size=0.02)
+    res = [bottom_up(voxelize_body(true, p, 0.02)[0]) for p in poses]
+    assert sum(r.ok for r in res) >= 7
+    cfg = A.AcquisitionConfig(n_key_frames=8, min_key_frames=5, stature_steps=5,
+                              skeleton_iterations=5, shape_iterations=3)
+    acq = A.acquire(res, cfg)
+    assert len(acq.key_frames) == len(acq.poses) >= 7
+    assert abs(acq.stature_m - true.stature) < 0.02
+    bt, bm = true.bone_lengths, acq.model.bone_lengths
+    for name in ("trunk", "r_upper_arm", "r_thigh", "r_shank", "l_thigh"):
+        assert abs(bm[name] - bt[name]) < 0.03, (name, bm[name], bt[name])
+    # the build: trunk, thigh and shank radii within 12 %
+    st, sa = true.shape_array, acq.model.shape_array
+    for i in (0, 9, 10, 12, 13):
+        assert np.all(np.abs(sa[i, :2] / st[i, :2] - 1) < 0.12), (i, sa[i, :2], st[i, :2])
+    err = np.concatenate([_angle_errors(poses[k], p) for k, p in zip(acq.key_frames, acq.poses)])
+    assert np.median(err) < 3.0 and err.mean() < 6.0
+    assert acq.residual_m < 0.012
+    assert "key frames used" in acq.summary()
