@@ -92,12 +92,7 @@ def process_frames(prep, frames) -> list[dict]:
             (r,) = list(frame_stages(prep, [f], bottom_up=True, previous=prev))
         except MocapError as exc:
             msg = str(exc)
-            # core.visual_hull raises (even with allow_empty) when every mask is empty: that
-            # is an absent subject, not a failure
-            empty = type(exc).__name__ == "SilhouetteError" and "every silhouette mask is empty" in msg
-            out.append(frame_record(f, status="empty" if empty else "failed",
-                                    reason=(f"no voxels: the subject is absent ({msg})" if empty
-                                            else msg if f"frame {f}" in msg else f"frame {f}: {msg}")))
+            out.append(frame_record(f, status="failed", reason=msg if f"frame {f}" in msg else f"frame {f}: {msg}"))
             prev = None
             continue
         except Exception as exc:  # a stage's bug must not cost the night: record it
@@ -109,8 +104,10 @@ def process_frames(prep, frames) -> list[dict]:
         if bu is not None:
             prev = bu
         if r.voxels.count == 0:
-            rec = frame_record(f, status="empty", reason="no voxels: the subject is absent or outside "
-                               "the capture volume", missing=r.missing)
+            # degenerate masks in too many cameras (e.g. all empty) also end here, not in an error
+            why = f" ({'; '.join(r.reasons)})" if r.reasons else ""
+            rec = frame_record(f, status="empty", reason=f"no voxels: the subject is absent or outside the "
+                               f"capture volume{why}", missing=r.missing)
         elif bu is not None and bu.ok:
             rec = frame_record(f, status="ok", voxels=r.voxels.count, missing=r.missing, joints=bu.joints)
         else:

@@ -243,6 +243,7 @@ class FrameResult:
     missing: tuple          # cameras whose mask was degenerate this frame
     bottom_up: object = None  # bottomup.BottomUpResult, or None (not run / empty hull)
     subject: object = None  # subject.SubjectSelection: the subject's part of the hull
+    reasons: tuple = ()     # why masks were degenerate (hull.reasons)
     seconds: dict = field(default_factory=dict)  # "silhouettes", "hull", "bottom_up"
 
 
@@ -276,7 +277,7 @@ def frame_stages(prep: PreparedTake, frames=None, *, bottom_up: bool = True, pre
             bu = run_bottom_up(vox, config=prep.config.bottom_up, previous=prev)
             prev = bu
         t3 = time.perf_counter()
-        yield FrameResult(f, imgs, list(res.masks), vox, tuple(hull.missing), bu, sel,
+        yield FrameResult(f, imgs, list(res.masks), vox, tuple(hull.missing), bu, sel, tuple(hull.reasons),
                           {"silhouettes": t1 - t0, "hull": t2 - t1, "bottom_up": t3 - t2})
 
 

@@ -77,7 +77,7 @@ from .camera import Camera, Rig
 from .errors import ConfigError, MocapError
 from .voxels import Voxels
 
-__all__ = ["HullError", "SilhouetteError", "HullConfig", "CaptureVolume", "HullCarver",
+__all__ = ["HullError", "SilhouetteError", "TooManyMissingViews", "HullConfig", "CaptureVolume", "HullCarver",
            "HullFrame", "carve_reference", "default_min_views"]
 
 #: points closer than this to a camera's image plane (metres, camera z) count as not seen
@@ -104,8 +104,10 @@ class HullConfig:
     #: voxel edge length, metres
     voxel_size_m: float = 0.02
     #: cameras whose silhouette may disagree with a voxel that is kept (bad masks);
-    #: -1 = automatic: 1 with 6 or more cameras (one camouflaged patch must not cut the
-    #: body), else 0 (with 4 cameras one missing view fattens the hull too much)
+    #: -1 = automatic: 1 with 10 or more cameras (one camouflaged patch must not cut the
+    #: body), else 0 (with fewer cameras one forgiven view fattens the hull so much that
+    #: the bottom-up stage registers a fraction of the frames: 8-camera sample take,
+    #: hull 1.45x the body and 5 of 90 frames registered with 1; 1.19x and 13 with 0)
     k_missing: int = -1
     #: a voxel must be seen by at least this many cameras; 0 = automatic (half the rig, >= 2)
     min_views: int = 0
@@ -290,6 +292,15 @@ class CaptureVolume:
 
 
 # ----------------------------------------------------------------------- masks
+class TooManyMissingViews(SilhouetteError):
+    """More cameras' masks are degenerate (empty, nearly full) than ``k_missing`` allows."""
+
+    def __init__(self, message: str, missing=(), reasons=()):
+        super().__init__(message)
+        self.missing = tuple(missing)
+        self.reasons = tuple(reasons)
+
+
 def _prepare_masks(rig: Rig, masks, k_missing: int, max_fill: float):
     """Validate a frame's masks -> (list of C-contiguous uint8 (H, W) or None, missing, reasons).
 
@@ -342,11 +353,11 @@ def _prepare_masks(rig: Rig, masks, k_missing: int, max_fill: float):
             out.append(m)
     if len(missing) > k_missing:
         if len(missing) == len(rig) and all("empty" in r for r in reasons):
-            raise SilhouetteError("every silhouette mask is empty: nobody is in view, or background "
-                                  "subtraction failed for this frame")
-        raise SilhouetteError("; ".join(reasons) + f". {len(missing)} degenerate mask(s) but k_missing = "
-                              f"{k_missing}: fix the silhouettes (background plate, thresholds) or allow "
-                              "more missing views with k_missing")
+            raise TooManyMissingViews("every silhouette mask is empty: nobody is in view, or background "
+                                      "subtraction failed for this frame", missing, reasons)
+        raise TooManyMissingViews("; ".join(reasons) + f". {len(missing)} degenerate mask(s) but k_missing = "
+                                  f"{k_missing}: fix the silhouettes (background plate, thresholds) or allow "
+                                  "more missing views with k_missing", missing, reasons)
     return out, tuple(missing), tuple(reasons)
 
 
@@ -599,7 +610,7 @@ class HullCarver:
         ``config.volume_m`` or, when that is empty, :meth:`CaptureVolume.from_rig`."""
         cfg = HullConfig() if config is None else config
         vol = CaptureVolume.from_config(rig, cfg)
-        k = cfg.k_missing if cfg.k_missing >= 0 else (1 if len(rig) >= 6 else 0)
+        k = cfg.k_missing if cfg.k_missing >= 0 else (1 if len(rig) >= 10 else 0)
         return cls(rig, vol, cfg.voxel_size_m, min_views=cfg.min_views or None, k_missing=k,
                    outside=cfg.outside, tolerance_px=cfg.tolerance_px, levels=cfg.levels or None,
                    max_fill=cfg.max_fill)
@@ -669,9 +680,17 @@ class HullCarver:
         masks : sequence of (H, W) bool or uint8 arrays, (C, H, W) array, or {name: mask}
             One silhouette per camera (nonzero = foreground), at the camera's image size.
         allow_empty : bool
-            Return an empty hull instead of raising :class:`HullError`.
+            Return an empty hull instead of raising :class:`HullError`, also when more
+            masks are degenerate than ``k_missing`` allows (``missing`` and ``reasons``
+            then say which and why): a per-frame pipeline marks the frame and goes on.
         """
-        mlist, missing, reasons = _prepare_masks(self.rig, masks, self.k_missing, self.max_fill)
+        try:
+            mlist, missing, reasons = _prepare_masks(self.rig, masks, self.k_missing, self.max_fill)
+        except TooManyMissingViews as exc:
+            if not allow_empty:
+                raise
+            empty = Voxels._unchecked(self.origin, self.voxel_size, np.zeros((0, 3), np.int32), self.grid_shape)
+            return HullFrame(empty, exc.missing, exc.reasons, ())
         active = self._load(mlist)
         k = self.k_missing - len(missing)
         cams = active

@@ -42,6 +42,7 @@ def test_silhouettes_and_hull_against_ground_truth(take):
         true = ground_truth_voxels(model, poses[f], carver.origin, carver.voxel_size, carver.grid_shape)
         hull = {tuple(v) for v in vox.indices.tolist()}
         missed = sum(tuple(v) not in hull for v in true.tolist())
-        # the hull keeps the true body (k_missing = 1 of 8 forgives one camouflaged view)
-        assert missed <= 0.001 * len(true), (missed, len(true))
-        assert 1.0 < vox.count / len(true) < 2.0
+        # the hull keeps nearly all of the true body with no forgiven view (k_missing 0 of 8
+        # cameras; 1 forgiven view keeps all of it but makes the hull 1.45x the body)
+        assert missed <= 0.01 * len(true), (missed, len(true))
+        assert 1.0 < vox.count / len(true) < 1.4

@@ -430,9 +430,9 @@ def test_hull_config(scene):
     assert as_set(c.carve(scene["masks"])) == as_set(scene["carver"].carve(scene["masks"]))
     auto = HullCarver.from_config(scene["rig"], HullConfig(voxel_size_m=0.1, k_missing=1, height_m=2.0))
     assert auto.k_missing == 1 and auto.volume.lo[2] == 0.0
-    # automatic k_missing (-1): one forgiven view with 6+ cameras, none with fewer
+    # automatic k_missing (-1): one forgiven view with 10+ cameras, none with fewer
     assert HullConfig().k_missing == -1
-    assert HullCarver.from_config(scene["rig"], HullConfig(voxel_size_m=0.1)).k_missing == (1 if len(scene["rig"]) >= 6 else 0)
+    assert HullCarver.from_config(scene["rig"], HullConfig(voxel_size_m=0.1)).k_missing == (1 if len(scene["rig"]) >= 10 else 0)
     four = scene["rig"].replace_cameras(list(scene["rig"])[:4])
     assert HullCarver.from_config(four, HullConfig(voxel_size_m=0.1)).k_missing == 0
     with pytest.raises(HullError, match="GiB"):
