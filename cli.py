@@ -89,6 +89,26 @@ def cmd_synth(args) -> int:
     return 0
 
 
+def cmd_acquire(args) -> int:
+    from .core.acquisition import acquire_take
+
+    cfg = _config(args)
+    acq = acquire_take(args.take, args.out, cfg, progress=not args.quiet)
+    print(acq.summary())
+    print(f"written to {Path(args.out).resolve()}: model.json, poses.json (key frames), report/")
+    return 0
+
+
+def cmd_track(args) -> int:
+    from .core.tracking import track_take
+
+    cfg = _config(args)
+    res = track_take(args.take, args.model, args.out, cfg, progress=not args.quiet)
+    print(res.summary() if hasattr(res, "summary") else res)
+    print(f"written to {Path(args.out).resolve()}: joints.csv, joints.trc, poses.json, report/")
+    return 0
+
+
 def cmd_run(args) -> int:
     from .core.run import run_take, tqdm_progress
 
@@ -150,7 +170,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--build", type=float, default=1.0, help="girth factor (0.85 thin .. 1.25 heavy)")
     p.add_argument("--body", choices=("superquadric", "capsules"), default="superquadric",
                    help="'capsules': a body outside the model family (rounded-box limbs, loose shirt)")
-    p.add_argument("--motion", choices=("exercise", "walk", "arms", "bend"), default="exercise")
+    from .core.synthetic import MOTIONS
+
+    p.add_argument("--motion", choices=MOTIONS, default="exercise",
+                   help="rom: limbs apart, turning on the spot (a range-of-motion start, good key frames)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--grey", action="store_true", help="grey images (as in the paper) instead of colour")
     p.add_argument("--no-plates", action="store_true", help="write no background plates")
@@ -162,6 +185,21 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bake", help="bake a poses.json into Blender: take.blend, .glb, .fbx, .bvh")
     add_bake_arguments(p)
     p.set_defaults(func=run_bake)
+
+    p = sub.add_parser("acquire", help="acquire the subject's body model from key frames of a take (model.json)")
+    p.add_argument("take")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--quiet", action="store_true")
+    _add_config_options(p)
+    p.set_defaults(func=cmd_acquire)
+
+    p = sub.add_parser("track", help="track a take with a body model: joints.csv, joints.trc, poses.json, report/")
+    p.add_argument("take")
+    p.add_argument("--model", required=True, metavar="MODEL_JSON")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--quiet", action="store_true")
+    _add_config_options(p)
+    p.set_defaults(func=cmd_track)
 
     p = sub.add_parser("run", help="a take from footage to model, tracked poses, joints and Blender files")
     p.add_argument("take")

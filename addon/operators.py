@@ -20,6 +20,7 @@ from . import bake as _bake
 from . import export as _export
 from . import rig_import as _rig
 from .headless import drain
+from .worker import thread_steps
 
 __all__ = ["CLASSES"]
 
@@ -234,6 +235,83 @@ class MOCAP_OT_build_model(bpy.types.Operator):
         return {'FINISHED'}
 
 
+def _config(context):
+    from ..core.config import load_config
+
+    s = _settings(context)
+    return load_config(_abspath(s.config_path) if s.config_path else None)
+
+
+def _take_and_output(context) -> tuple[Path, Path]:
+    s = _settings(context)
+    if not s.take_dir:
+        raise MocapError("choose a take folder first")
+    take = _abspath(s.take_dir)
+    if not take.is_dir():
+        raise MocapError(f"{take} is not a folder: choose a take folder (with calibration and videos/images)")
+    if not s.output_dir:
+        raise MocapError("choose an output folder")
+    return take, _abspath(s.output_dir)
+
+
+class MOCAP_OT_acquire_model(_StepOperator, bpy.types.Operator):
+    """Acquire the subject's body model from key frames of the take (paper Section 3), write model.json and build the armature"""
+
+    bl_idname = "mocap.acquire_model"
+    bl_label = "Acquire Model"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    def steps(self, context):
+        from ..core.run import acquire_to
+
+        take, out = _take_and_output(context)
+        cfg = _config(context)
+        acq, model_path = yield from thread_steps(acquire_to, take, out, cfg)
+        s = _settings(context)
+        arm_obj, _mesh = _arm.build_body(context.scene, acq.model, n_around=s.mesh_detail,
+                                         n_along=max(6, (2 * s.mesh_detail) // 3))
+        s.model_path = str(model_path)
+        s.armature = arm_obj
+        return acq
+
+    def done(self, context, acq) -> str:
+        return (f"acquired a {acq.stature_m:.3f} m model from {len(acq.key_frames)} key frames "
+                f"(fit residual {1000 * acq.residual_m:.1f} mm); model.json in {_settings(context).output_dir}")
+
+
+class MOCAP_OT_track(_StepOperator, bpy.types.Operator):
+    """Track the take with the armature's body model (paper Section 4) and bake the poses into an action"""
+
+    bl_idname = "mocap.track"
+    bl_label = "Track"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    def steps(self, context):
+        from ..core.poses_io import read_poses_json
+        from ..core.run import track_to
+
+        take, out = _take_and_output(context)
+        cfg = _config(context)
+        arm_obj = _armature(context)
+        model = _arm.model_of(arm_obj)
+        res, poses_path = yield from thread_steps(track_to, take, model, out, cfg)
+        s = _settings(context)
+        s.poses_path = str(poses_path)
+        seq = read_poses_json(poses_path)
+        baked = yield from _bake.bake_iter(arm_obj, model, seq, take_name=take.name or "take",
+                                           frame_start=s.frame_start, rest_root=_arm.rest_root_of(arm_obj),
+                                           scene=context.scene)
+        return res, baked
+
+    def done(self, context, result) -> str:
+        res, baked = result
+        st = list(res.status)
+        lost = sum(x == "failed" for x in st)
+        return (f"tracked {len(st)} frames at {res.fps:.1f} frames/s"
+                + (f", {lost} failed" if lost else "")
+                + f"; baked into '{baked.action.name}'")
+
+
 class MOCAP_OT_bake(_StepOperator, bpy.types.Operator):
     """Bake the poses of a poses.json into one action (keys on every frame) and an NLA track"""
 
@@ -284,5 +362,5 @@ class MOCAP_OT_export(_StepOperator, bpy.types.Operator):
         return "exported " + ", ".join(str(p) for p in res.values())
 
 
-CLASSES = (MOCAP_OT_import_rig, MOCAP_OT_look_through, MOCAP_OT_build_model, MOCAP_OT_bake,
-           MOCAP_OT_export)
+CLASSES = (MOCAP_OT_import_rig, MOCAP_OT_look_through, MOCAP_OT_build_model, MOCAP_OT_acquire_model,
+           MOCAP_OT_track, MOCAP_OT_bake, MOCAP_OT_export)

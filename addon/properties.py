@@ -18,7 +18,11 @@ class MOCAP_PG_settings(bpy.types.PropertyGroup):
                     "videos/<camera>.mp4 or images/<camera>/")
     output_dir: StringProperty(
         name="Output Folder", subtype='DIR_PATH', default="//mocap_out/",
-        description="Where Export writes take.glb, take.fbx and take.bvh")
+        description="Where Acquire Model, Track and Export write (model.json, poses.json, "
+                    "joints.csv, report/, take.glb, take.fbx, take.bvh)")
+    config_path: StringProperty(
+        name="Settings", subtype='FILE_PATH',
+        description="Pipeline settings (a mocap.toml); empty: the packaged defaults")
     model_path: StringProperty(
         name="Model", subtype='FILE_PATH',
         description="Body model (model.json); empty: the default model of the stature below")
