@@ -1,0 +1,243 @@
+"""``mocap run``: one take from footage to a baked animation, fully automatic.
+
+The stages, each in its own module, in the paper's order:
+
+1. silhouettes and the visual hull of every frame, bottom-up segmentation of a spread of
+   frames (``core.pipeline.frame_stages``);
+2. model acquisition on key frames chosen automatically among the registered ones
+   (``core.acquisition``, paper Section 3);
+3. tracking over the whole take, started and re-started from the bottom-up stage
+   (``core.tracking``, paper Section 4);
+4. the outputs of DESIGN.md: ``model.json``, ``poses.json``, ``joints.csv``,
+   ``joints.trc``, ``report/``, ``summary.json``; the caller's ``finish`` hook adds more
+   (the CLI bakes ``take.blend``, ``take.glb``, ``take.fbx``, ``take.bvh`` with Blender's
+   ``bpy`` there: ``core`` never imports it).
+
+Outputs are written into a hidden staging folder and moved into ``OUT`` only when the
+run succeeded, so a failed run never replaces good outputs with half-written ones.
+Progress goes to a callback ``progress(fraction, message)`` (the Blender operators' status
+bar, or a tqdm bar on the command line).
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .config import Config, load_config
+from .errors import MocapError
+
+__all__ = ["RunResult", "run_take", "acquire_to", "track_to", "write_tracking", "tqdm_progress", "publish"]
+
+@dataclass
+class RunResult:
+    """What a run wrote and measured."""
+
+    out_dir: Path
+    outputs: dict = field(default_factory=dict)      # name -> path
+    summary: dict = field(default_factory=dict)      # also written as summary.json
+    seconds: dict = field(default_factory=dict)      # stage -> wall seconds
+
+    def text(self) -> str:
+        s = self.summary
+        lines = [f"take {s.get('take')}: {s.get('frames')} frames, {s.get('cameras')} cameras"]
+        for k, v in self.seconds.items():
+            lines.append(f"  {k:<12} {v:7.1f} s")
+        for k in ("acquisition", "tracking"):
+            if k in s:
+                lines.append(f"{k}: {s[k].get('line', '')}")
+        lines.append("outputs:")
+        lines += [f"  {k:<12} {p}" for k, p in self.outputs.items()]
+        return "\n".join(lines)
+
+
+def tqdm_progress(desc: str = "mocap run"):
+    """A ``progress(fraction, message)`` callback drawing one tqdm bar (0..100 %)."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=1000, desc=desc, unit="‰", bar_format="{l_bar}{bar}| {elapsed} {postfix}")
+
+    def progress(fraction: float, message: str = "") -> None:
+        n = int(1000 * min(max(fraction, 0.0), 1.0))
+        bar.update(max(0, n - bar.n))
+        bar.set_postfix_str(message[:60], refresh=True)
+        if n >= 1000:
+            bar.close()
+    return progress
+
+
+def _stage_progress(progress, lo: float, hi: float):
+    """Map a stage's own 0..1 progress into [lo, hi] of the whole run."""
+    if progress is None:
+        return None
+    return lambda f, msg="": progress(lo + (hi - lo) * float(f), msg)
+
+
+def publish(staging: Path, out: Path) -> dict:
+    """Move every staged file/folder into ``out`` (replacing older ones) and return them."""
+    out.mkdir(parents=True, exist_ok=True)
+    moved = {}
+    for p in sorted(staging.iterdir()):
+        dst = out / p.name
+        if dst.is_dir() and not dst.is_symlink():
+            old = out / f".{p.name}.old{os.getpid()}"
+            os.replace(dst, old)
+            os.replace(p, dst)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(p, dst)
+        moved[p.name] = dst
+    return moved
+
+
+class _Staged:
+    """A hidden staging folder inside ``out`` whose contents replace the outputs of the
+    same names in ``out`` only on success (:func:`publish`); removed in every case."""
+
+    def __init__(self, out):
+        self.out = Path(out)
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise MocapError(f"cannot create the output folder {self.out}: {exc.strerror or exc}") from None
+        self.dir = self.out / f".staging-{os.getpid()}"
+
+    def __enter__(self) -> Path:
+        shutil.rmtree(self.dir, ignore_errors=True)
+        self.dir.mkdir()
+        return self.dir
+
+    def __exit__(self, *exc):
+        shutil.rmtree(self.dir, ignore_errors=True)
+        return False
+
+
+def acquire_to(take_path, out_dir, config: Config | None = None, *, progress=None, prep=None):
+    """Acquire the take's body model and write ``model.json``, the key-frame poses and the
+    acquisition pictures into ``out_dir`` (atomically).  Returns (Acquisition, model path).
+    ``progress(fraction, message)`` as in :func:`run_take`."""
+    from .acquisition import acquire_prepared
+    from .pipeline import prepare_take
+
+    cfg = config or load_config()
+    own = prep is None
+    prep = prep or prepare_take(take_path, cfg)
+    try:
+        with _Staged(out_dir) as staging:
+            acq = acquire_prepared(prep, cfg.acquisition, progress=progress)
+            acq.write(staging)
+            (staging / "acquisition.json").write_text(json.dumps(acq.summary_dict(), indent=1, default=str))
+            publish(staging, Path(out_dir))
+    finally:
+        if own:
+            prep.take.close()
+    return acq, Path(out_dir) / "model.json"
+
+
+def write_tracking(staging: Path, prep, model, res) -> None:
+    """joints.csv, joints.trc, poses.json and report/ of a tracked take into ``staging``."""
+    from .joints_io import write_joints_csv, write_trc
+    from .poses_io import write_poses_json
+    from .tracking_report import write_report
+
+    write_joints_csv(staging / "joints.csv", res.frames, res.joints)
+    write_poses_json(staging / "poses.json", res.poses)
+    write_trc(staging / "joints.trc", res.frames, res.joints, prep.take.fps)
+    write_report(staging / "report", prep, model, res)
+
+
+def track_to(take_path, model, out_dir, config: Config | None = None, *, progress=None, prep=None):
+    """Track the take with ``model`` (a BodyModel or a model.json path) and write
+    joints.csv, joints.trc, poses.json and report/ into ``out_dir`` (atomically).
+    Returns (TrackResult, poses.json path)."""
+    from .body_model import BodyModel
+    from .pipeline import prepare_take
+    from .tracking import track
+
+    cfg = config or load_config()
+    model = model if isinstance(model, BodyModel) else BodyModel.load_json(model)
+    own = prep is None
+    prep = prep or prepare_take(take_path, cfg)
+    try:
+        with _Staged(out_dir) as staging:
+            res = track(prep, model, cfg.tracking, progress=progress)
+            write_tracking(staging, prep, model, res)
+            publish(staging, Path(out_dir))
+    finally:
+        if own:
+            prep.take.close()
+    return res, Path(out_dir) / "poses.json"
+
+
+def run_take(take_path, out_dir, config: Config | None = None, *, model_path=None, background_from=(),
+             finish=None, progress=None) -> RunResult:
+    """Run the whole pipeline on one take and write DESIGN.md's outputs into ``out_dir``.
+
+    Parameters
+    ----------
+    take_path : path-like
+        The take folder.
+    out_dir : path-like
+        Output folder; existing outputs are replaced only when this run succeeds.
+    model_path : path-like, optional
+        Use this ``model.json`` instead of acquiring one from the take.
+    background_from : sequence of path-like
+        Other takes of the same rig to estimate the background from (no plates).
+    finish : callable(staging_dir, take) -> str, optional
+        Runs on the staged outputs before they are published (the CLI bakes into Blender
+        there); its one-line result goes into the summary as "finish".
+    progress : callable(fraction, message), optional
+    """
+    from .body_model import BodyModel
+    from .pipeline import prepare_take
+    from .tracking import track
+
+    cfg = config or load_config()
+    out = Path(out_dir)
+    seconds: dict = {}
+    report = progress or (lambda f, m="": None)
+    with _Staged(out) as staging:
+        t0 = time.perf_counter()
+        report(0.0, "background models and hull tables")
+        prep = prepare_take(take_path, cfg, background_from=background_from)
+        take = prep.take
+        try:
+            seconds["prepare"] = time.perf_counter() - t0
+            summary = {"take": str(take.path), "cameras": take.camera_names, "frames": len(prep.frames),
+                       "fps": take.fps, "background": prep.background, "warnings": list(take.warnings)}
+            t0 = time.perf_counter()
+            if model_path is not None:
+                model = BodyModel.load_json(model_path)
+                model.save_json(staging / "model.json")
+                summary["acquisition"] = {"line": f"model from {model_path}"}
+            else:
+                from .acquisition import acquire_prepared
+
+                acq = acquire_prepared(prep, cfg.acquisition, progress=_stage_progress(progress, 0.02, 0.35))
+                model = acq.model
+                acq.write(staging)               # model.json, key-frame poses, report pictures
+                summary["acquisition"] = acq.summary_dict()
+            seconds["acquisition"] = time.perf_counter() - t0
+
+            t0 = time.perf_counter()
+            res = track(prep, model, cfg.tracking, progress=_stage_progress(progress, 0.35, 0.9))
+            seconds["tracking"] = time.perf_counter() - t0
+            write_tracking(staging, prep, model, res)
+            summary["tracking"] = res.summary_dict()
+            if finish is not None:
+                t0 = time.perf_counter()
+                report(0.9, "Blender scene and exports")
+                summary["finish"] = finish(staging, take)
+                seconds["finish"] = time.perf_counter() - t0
+        finally:
+            take.close()
+        summary["seconds"] = {k: round(v, 2) for k, v in seconds.items()}
+        (staging / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+        outputs = publish(staging, out)
+    report(1.0, "done")
+    return RunResult(out, outputs, summary, seconds)
