@@ -30,6 +30,9 @@ sample: $(SAMPLE)/calibration.toml
 
 demo: $(STAMP) $(SAMPLE)/calibration.toml
 	$(VENV)/bin/mocap demo $(SAMPLE) --out out/demo
+	$(VENV)/bin/mocap run $(SAMPLE) --out out/demo/run
+	@# the shared scorer, where the checkout has ../shared beside it (as CI does)
+	@if [ -f ../shared/tools/score_joints.py ]; then $(VPY) ../shared/tools/score_joints.py out/demo/run/joints.csv $(SAMPLE); fi
 
 # The real footage of the PyPI pose2sim package (4 cameras, 1080x1920, no plates):
 # downloaded once into build/cache, then the same pipeline -> out/demo_real/.

@@ -114,7 +114,8 @@ def cmd_run(args) -> int:
 
     cfg = _config(args)
     res = run_take(args.take, args.out, cfg, model_path=args.model, background_from=args.background_from,
-                   finish=None if args.no_blender else blender_finish(),
+                   finish=None if args.no_blender else blender_finish(), resume=args.resume,
+                   chunk_frames=args.chunk_frames,
                    progress=None if args.quiet else tqdm_progress(f"mocap run {Path(args.take).name}"))
     print(res.text())
     return 0
@@ -208,6 +209,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--background-from", action="append", default=[], metavar="TAKE",
                    help="another take of the same rig to estimate the background from (when there are no plates)")
     p.add_argument("--no-blender", action="store_true", help="skip take.blend/.glb/.fbx/.bvh")
+    p.add_argument("--resume", action="store_true",
+                   help="continue a killed run from DIR/.checkpoint (the same take and settings only)")
+    p.add_argument("--chunk-frames", type=int, default=30, metavar="N",
+                   help="frames per checkpointed chunk (tracking restarts from the chunk before)")
     p.add_argument("--quiet", action="store_true")
     _add_config_options(p)
     p.set_defaults(func=cmd_run)

@@ -191,18 +191,12 @@ def summarise_take(take_path, out_dir, config=None, *, resume: bool = False, pro
 
 def take_task(take_path, out_dir, config=None, *, resume: bool = False, progress: bool = False) -> dict:
     """The full pipeline (:func:`mocap.core.run.run_take`) as a batch task: the adapter
-    between ``run_batch``'s task signature and ``run_take``'s (``resume`` is passed on
-    only once ``run_take`` accepts it; no progress bar and no Blender ``finish`` hook in
-    workers).  Returns a plain dict: ``status`` ("ok", or ``run_take``'s own summary
+    between ``run_batch``'s task signature and ``run_take``'s (no progress bar and no
+    Blender ``finish`` hook in workers).  Returns a plain dict: ``status`` ("ok", or ``run_take``'s own summary
     status such as "partial"), ``message``, ``outputs`` (name -> path string)."""
-    import inspect
-
     from .run import run_take
 
-    kwargs = {}
-    if "resume" in inspect.signature(run_take).parameters:
-        kwargs["resume"] = resume
-    res = run_take(take_path, out_dir, config, **kwargs)
+    res = run_take(take_path, out_dir, config, resume=resume)
     summary = dict(getattr(res, "summary", {}) or {})
     return {"status": str(summary.get("status", "ok")), "message": str(summary.get("message", "")),
             "outputs": {k: str(v) for k, v in (getattr(res, "outputs", {}) or {}).items()},

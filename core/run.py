@@ -51,6 +51,10 @@ class RunResult:
         for k in ("acquisition", "tracking"):
             if k in s:
                 lines.append(f"{k}: {s[k].get('line', '')}")
+        if s.get("message"):
+            lines.append(f"warning: {s['message']}")
+        if s.get("finish"):
+            lines.append(f"blender: {s['finish']}")
         lines.append("outputs:")
         lines += [f"  {k:<12} {p}" for k, p in self.outputs.items()]
         return "\n".join(lines)
@@ -175,7 +179,7 @@ def track_to(take_path, model, out_dir, config: Config | None = None, *, progres
 
 
 def run_take(take_path, out_dir, config: Config | None = None, *, model_path=None, background_from=(),
-             finish=None, progress=None) -> RunResult:
+             finish=None, progress=None, resume: bool = False, chunk_frames: int = 30) -> RunResult:
     """Run the whole pipeline on one take and write DESIGN.md's outputs into ``out_dir``.
 
     Parameters
@@ -192,10 +196,17 @@ def run_take(take_path, out_dir, config: Config | None = None, *, model_path=Non
         Runs on the staged outputs before they are published (the CLI bakes into Blender
         there); its one-line result goes into the summary as "finish".
     progress : callable(fraction, message), optional
+    resume : bool
+        Continue a run that was killed: the acquired model and the tracked chunks of
+        frames kept in ``OUT/.checkpoint`` are reused (same take and configuration only).
+    chunk_frames : int
+        Frames per checkpointed chunk.  Tracking restarts each chunk from the last pose
+        of the chunk before as read back from the checkpoint, in every run, so a resumed
+        run writes exactly what an uninterrupted one does.
     """
     from .body_model import BodyModel
+    from .checkpoint import Checkpoint
     from .pipeline import prepare_take
-    from .tracking import track
 
     cfg = config or load_config()
     out = Path(out_dir)
@@ -210,23 +221,45 @@ def run_take(take_path, out_dir, config: Config | None = None, *, model_path=Non
             seconds["prepare"] = time.perf_counter() - t0
             summary = {"take": str(take.path), "cameras": take.camera_names, "frames": len(prep.frames),
                        "fps": take.fps, "background": prep.background, "warnings": list(take.warnings)}
+            ckpt = Checkpoint.open(out, cfg, take_path, resume=resume, chunk_frames=chunk_frames)
             t0 = time.perf_counter()
+            acq_dir = ckpt.folder / "acquisition"
             if model_path is not None:
                 model = BodyModel.load_json(model_path)
                 model.save_json(staging / "model.json")
                 summary["acquisition"] = {"line": f"model from {model_path}"}
+            elif resume and (acq_dir / "model.json").is_file() and (acq_dir / "acquisition.json").is_file():
+                model = BodyModel.load_json(acq_dir / "model.json")
+                summary["acquisition"] = json.loads((acq_dir / "acquisition.json").read_text())
+                summary["acquisition"]["resumed"] = True
             else:
                 from .acquisition import acquire_prepared
 
                 acq = acquire_prepared(prep, cfg.acquisition, progress=_stage_progress(progress, 0.02, 0.35))
                 model = acq.model
-                acq.write(staging)               # model.json, key-frame poses, report pictures
+                tmp = ckpt.folder / ".acquisition.tmp"
+                shutil.rmtree(tmp, ignore_errors=True)
+                acq.write(tmp)                   # model.json, key-frame poses, report pictures
                 summary["acquisition"] = acq.summary_dict()
+                (tmp / "acquisition.json").write_text(json.dumps(summary["acquisition"], indent=1, default=str))
+                shutil.rmtree(acq_dir, ignore_errors=True)
+                os.replace(tmp, acq_dir)         # the checkpoint has the model only when complete
+            if model_path is None:
+                for p in acq_dir.iterdir():
+                    if p.name != "acquisition.json":
+                        (shutil.copytree if p.is_dir() else shutil.copy2)(p, staging / p.name)
             seconds["acquisition"] = time.perf_counter() - t0
 
             t0 = time.perf_counter()
-            res = track(prep, model, cfg.tracking, progress=_stage_progress(progress, 0.35, 0.9))
+            res, resumed = _track_chunked(prep, model, cfg, ckpt, _stage_progress(progress, 0.35, 0.9))
             seconds["tracking"] = time.perf_counter() - t0
+            if resumed:
+                summary["resumed_frames"] = resumed
+            failed = [int(f) for f, st in zip(res.frames, res.status) if st == "failed"]
+            summary["status"] = "partial" if failed else "ok"
+            if failed:
+                summary["message"] = (f"{len(failed)} of {len(res.status)} frames could not be tracked "
+                                      f"(first: frame {failed[0]}); poses.json marks them 'failed'")
             write_tracking(staging, prep, model, res)
             summary["tracking"] = res.summary_dict()
             if finish is not None:
@@ -239,5 +272,64 @@ def run_take(take_path, out_dir, config: Config | None = None, *, model_path=Non
         summary["seconds"] = {k: round(v, 2) for k, v in seconds.items()}
         (staging / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
         outputs = publish(staging, out)
+        ckpt.finalise()
     report(1.0, "done")
     return RunResult(out, outputs, summary, seconds)
+
+
+def _track_chunked(prep, model, cfg, ckpt, progress):
+    """Track the take chunk by chunk through the checkpoint (see :func:`run_take`);
+    returns (TrackResult, frames taken from the checkpoint)."""
+    from .body_model import SEGMENTS, Pose
+    from .checkpoint import run_chunked
+    from .poses_io import PoseSequence
+    from .tracking import TrackingError, TrackResult, track
+
+    frames = list(prep.frames)
+    n = len(frames)
+    done = [0]
+    t0 = time.perf_counter()
+
+    def process(chunk, previous):
+        init = None
+        if previous is not None and str(previous["status"]) != "failed":
+            init = Pose(previous["root_translation"], previous["rotations"])
+        base = done[0]
+        sub = None if progress is None else (lambda f, m="": progress((base + f * len(chunk)) / n, m))
+        try:
+            r = track(prep, model, cfg.tracking, initial_pose=init, frames=chunk, progress=sub)
+        except TrackingError:                # no first pose anywhere in this chunk
+            standing = model.standing_pose()
+            return [{"root_translation": standing.root_translation, "rotations": standing.rotations,
+                     "confidence": np.float64(0.0), "status": np.str_("failed"),
+                     "joints": np.full((len(SEGMENTS), 3), np.nan), "seconds": np.float64(0.0)}
+                    for _ in chunk]
+        wall = float(r.timings.get("wall", 0.0)) / len(chunk)
+        return [{"root_translation": r.poses.root_translation[i], "rotations": r.poses.rotations[i],
+                 "confidence": np.float64(r.confidence[i]), "status": np.str_(r.status[i]),
+                 "joints": r.joints[i], "seconds": np.float64(wall)} for i in range(len(chunk))]
+
+    def on_chunk(chunk):
+        done[0] += len(chunk)
+
+    resumed = run_chunked(ckpt, frames, process, on_chunk=on_chunk)
+    recs = [ckpt.load(f) for f in frames]
+    status = tuple(str(r["status"]) for r in recs)
+    ok = [i for i, st in enumerate(status) if st != "failed"]
+    if not ok:
+        raise TrackingError(f"{prep.take.path}: the tracker never found a pose in {n} frames: the bottom-up "
+                            "stages registered no frame; check the silhouettes (mocap demo draws them)")
+    # a failed frame holds the nearest good pose (the first one before the track starts,
+    # else the last one): the animation stays put instead of jumping; its joints stay NaN
+    src, last = [], ok[0]
+    for i, st in enumerate(status):
+        if st != "failed":
+            last = i
+        src.append(last)
+    tr = np.stack([recs[j]["root_translation"] for j in src])
+    rot = np.stack([recs[j]["rotations"] for j in src])
+    conf = np.array([float(r["confidence"]) for r in recs])
+    joints = np.stack([r["joints"] for r in recs])
+    seq = PoseSequence(np.asarray(frames), tr, rot, conf, fps=prep.take.fps, status=status)
+    timings = {"frames": n, "wall": float(sum(float(r["seconds"]) for r in recs)) or (time.perf_counter() - t0)}
+    return TrackResult(seq, joints, conf, status, timings), resumed

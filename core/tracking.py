@@ -131,6 +131,11 @@ class TrackingConfig:
     search_every: int = 10
     #: a camera's mask with fewer foreground pixels than this is unusable this frame
     min_mask_pixels: int = 150
+    #: track(): carve every frame's hull, pick the subject (core.subject.select_subject,
+    #: chained frame to frame) and cut the masks to it (core.subject.subject_masks: false
+    #: foreground and other persons out); frames where another person touches the subject
+    #: get the flag "touching" in poses.json
+    subject_masks: bool = True
 
     def __post_init__(self):
         known = available_cues()
@@ -592,6 +597,20 @@ class TrackResult:
         """Frames per second of the whole run (images read, silhouettes, hull, tracking)."""
         return self.timings.get("frames", 0) / max(self.timings.get("wall", 0.0), 1e-9)
 
+    def summary_dict(self) -> dict:
+        """Counts per status, confidence and speed (for summary.json and the CLI)."""
+        counts = {k: int(sum(s == k for s in self.status)) for k in STATUSES}
+        conf = np.asarray(self.confidence, dtype=float)
+        line = (f"{len(self.status)} frames: " + ", ".join(f"{v} {k}" for k, v in counts.items() if v)
+                + f"; mean confidence {float(np.nanmean(conf)) if conf.size else 0.0:.2f}, {self.fps:.1f} frames/s")
+        return {"frames": len(self.status), "status": counts,
+                "confidence_mean": float(np.nanmean(conf)) if conf.size else 0.0,
+                "confidence_min": float(np.nanmin(conf)) if conf.size else 0.0,
+                "fps": round(self.fps, 2), "line": line}
+
+    def summary(self) -> str:
+        return "tracking: " + self.summary_dict()["line"]
+
 
 @dataclass(frozen=True)
 class FrameInput:
@@ -604,6 +623,7 @@ class FrameInput:
     masks: list
     bottom_up: Callable[[], object] | None = None
     hull: Callable[[], object] | None = None     # the frame's Voxels, on demand
+    flags: tuple = ()                             # e.g. ("touching",), into poses.json
 
 
 def track_iter(model: BodyModel, rig, frames: Iterable[FrameInput], config: TrackingConfig = TrackingConfig(),
@@ -661,9 +681,10 @@ def _track_one(tracker: Tracker, model: BodyModel, fi: FrameInput, initial_pose,
     return tracker.step(fi.images, fi.masks, frame=fi.frame, bottom_up=fi.bottom_up, hull=fi.hull)
 
 
-def collect(steps: list[StepResult], fps: float, wall: float) -> TrackResult:
+def collect(steps: list[StepResult], fps: float, wall: float, flags: dict | None = None) -> TrackResult:
     """Pack step results into a :class:`TrackResult` (frames before the first pose take
-    the first pose, with confidence 0)."""
+    the first pose, with confidence 0).  ``flags``: take frame -> tuple of flag names
+    (e.g. "touching"), written per frame into poses.json."""
     if not steps:
         raise TrackingError("no frames were tracked")
     first_ok = next((i for i, s in enumerate(steps) if np.all(np.isfinite(s.joints))), None)
@@ -673,8 +694,11 @@ def collect(steps: list[StepResult], fps: float, wall: float) -> TrackResult:
     poses = [s.pose if i >= first_ok else steps[first_ok].pose for i, s in enumerate(steps)]
     conf = np.array([s.confidence for s in steps])
     status = tuple(s.status for s in steps)
+    fl = None
+    if flags is not None:
+        fl = tuple(tuple(flags.get(int(s.frame), ())) for s in steps)
     seq = PoseSequence.from_poses(poses, frames=[s.frame for s in steps], fps=fps, confidence=conf,
-                                  status=status)
+                                  status=status, flags=fl)
     timings: dict = {}
     for s in steps:
         for k, v in s.seconds.items():
@@ -701,7 +725,7 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
     from .pipeline import read_frame
     from .silhouettes import segment_frames
 
-    from .subject import select_subject
+    from .subject import select_subject, subject_masks
 
     bu_cfg = prep.config.bottom_up
     vol = prep.carver.volume
@@ -709,9 +733,11 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
     frame_list = list(prep.frames if frames is None else frames)
     seconds = {"read": 0.0, "silhouettes": 0.0, "hull": 0.0, "bottom_up": 0.0}
 
-    def lazy(masks):
+    flags: dict = {}
+
+    def lazy(masks, voxels=None):
         # the visual hull and the bottom-up stages only run when the tracker asks
-        cache = {}
+        cache = {} if voxels is None else {"voxels": voxels}
 
         def hull():
             if "voxels" not in cache:
@@ -733,6 +759,7 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
         return bu, hull
 
     def inputs(order):
+        prev_sel = None
         for f in order:
             t0 = time.perf_counter()
             imgs = read_frame(prep.take, f, prep.scale)
@@ -740,7 +767,20 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
             masks = list(segment_frames(prep.models, imgs).masks)
             seconds["read"] += t1 - t0
             seconds["silhouettes"] += time.perf_counter() - t1
-            yield FrameInput(f, imgs, masks, *lazy(masks))
+            subject, fl = None, ()
+            if config.subject_masks:
+                t2 = time.perf_counter()
+                full = prep.carver.carve_frame(masks, allow_empty=True).voxels
+                if full.count:
+                    sel = select_subject(full, prev_sel, centre_xy=centre)
+                    prev_sel, subject = sel, sel.voxels
+                    fl = ("touching",) if sel.touching else ()
+                    masks = subject_masks(prep.rig, masks, full, subject)
+                else:
+                    subject = full
+                seconds["hull"] += time.perf_counter() - t2
+            flags.setdefault(int(f), fl)
+            yield FrameInput(f, imgs, masks, *lazy(masks, subject), flags=fl)
 
     it = track_iter(model, prep.rig, inputs(frame_list), config, initial_pose=initial_pose)
     bar = None
@@ -772,7 +812,7 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close()
-    res = collect(steps, prep.take.fps, wall)
+    res = collect(steps, prep.take.fps, wall, flags if config.subject_masks else None)
     res.timings.update(seconds)
     # frames/s without decoding the image files (which depends on the storage format)
     res.timings["wall_without_read"] = wall - seconds["read"]

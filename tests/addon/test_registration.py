@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-OPERATORS = ("import_rig", "look_through", "build_model", "bake", "export")
+OPERATORS = ("import_rig", "look_through", "build_model", "acquire_model", "track", "bake", "export")
 
 
 def test_registered_ui(ext, scene):
@@ -14,10 +14,6 @@ def test_registered_ui(ext, scene):
     for name in OPERATORS:
         op = getattr(bpy.ops.mocap, name)
         assert op.get_rna_type().identifier.startswith("MOCAP_OT_"), name
-    # Acquire Model and Track need stages that do not exist yet: no stub operators
-    for name in ("acquire_model", "track"):
-        with pytest.raises((AttributeError, KeyError)):
-            getattr(bpy.ops.mocap, name).get_rna_type()
     s = scene.mocap
     assert s.frame_start == 1 and s.export_glb and s.bvh_up == 'Y'
 

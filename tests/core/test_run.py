@@ -1,0 +1,83 @@
+"""``mocap run`` end to end on a small synthetic take: outputs, accuracy, atomicity,
+and kill -9 then ``--resume`` giving the same files as an uninterrupted run."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mocap.cli import main
+from mocap.core import synthetic as S
+from mocap.core.joints_io import read_joints_csv
+from mocap.core.poses_io import read_poses_json
+
+
+@pytest.fixture(scope="module")
+def small_take(tmp_path_factory):
+    spec = S.TakeSpec(n_cameras=5, size=(320, 240), frames=16, motion="rom", seed=3)
+    return S.make_take(tmp_path_factory.mktemp("take") / "take", spec)
+
+
+def _run(take, out, *extra):
+    return [sys.executable, "-m", "mocap", "run", str(take), "--out", str(out), "--no-blender", "--quiet",
+            "--model", str(take / "ground_truth" / "model.json"), *extra]
+
+
+def test_run_writes_the_outputs_and_tracks(small_take, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc = main(_run(small_take, out, "--chunk-frames", "6")[3:])
+    assert rc == 0, capsys.readouterr().err
+    for name in ("model.json", "poses.json", "joints.csv", "joints.trc", "summary.json", "report"):
+        assert (out / name).exists(), name
+    assert not list(out.glob(".staging-*")) and not (out / ".checkpoint").exists()
+    frames, J = read_joints_csv(out / "joints.csv")
+    gt_frames, G = read_joints_csv(small_take / "ground_truth" / "joints.csv")
+    assert frames.tolist() == gt_frames.tolist()
+    err = np.linalg.norm(J - G, axis=2)
+    assert np.nanmean(err) < 0.025 and np.nanmax(err) < 0.15, (np.nanmean(err), np.nanmax(err))
+    seq = read_poses_json(out / "poses.json")
+    assert len(seq) == 16 and set(seq.status) <= {"tracked", "reinitialised"}
+
+
+def test_a_failed_run_leaves_earlier_outputs_alone(small_take, tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "joints.csv").write_text("frame,joint,x,y,z\n")
+    rc = main(["run", str(small_take), "--out", str(out), "--no-blender", "--quiet",
+               "--model", str(tmp_path / "missing_model.json")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "missing_model.json" in err
+    assert (out / "joints.csv").read_text() == "frame,joint,x,y,z\n"
+    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".checkpoint")) == ["joints.csv"]
+
+
+def test_kill_then_resume_equals_an_uninterrupted_run(small_take, tmp_path):
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    subprocess.run(_run(small_take, whole, "--chunk-frames", "4"), check=True, env=env, timeout=300)
+    proc = subprocess.Popen(_run(small_take, killed, "--chunk-frames", "4"), env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    t0 = time.time()
+    try:
+        while time.time() - t0 < 240 and len(list((killed / ".checkpoint").glob("chunk_*.npz"))) < 2:
+            time.sleep(0.05)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    chunks = list((killed / ".checkpoint").glob("chunk_*.npz"))
+    assert 2 <= len(chunks) < 4, "killed too late to test a resume"
+    assert not (killed / "joints.csv").exists()
+    r = subprocess.run(_run(small_take, killed, "--chunk-frames", "4", "--resume"), env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    import json
+
+    assert json.loads((killed / "summary.json").read_text())["resumed_frames"] >= 8
+    for name in ("joints.csv", "poses.json", "joints.trc", "model.json"):
+        assert (killed / name).read_bytes() == (whole / name).read_bytes(), name
