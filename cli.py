@@ -39,11 +39,13 @@ def blender_finish(outputs=("blend", "glb", "fbx", "bvh")):
             import bpy  # noqa: F401
         except ImportError:
             return "Blender outputs skipped: the bpy module is not importable (pip install bpy==5.0.1)"
-        from .addon.headless import bake_take
+        from .addon.headless import bake_take, render_previews
 
         res = bake_take(staging, staging / "poses.json", take_dir=take.path,
                         model_path=staging / "model.json", outputs=outputs)
-        return f"baked {res['frames']} frames with {res['cameras']} cameras into {', '.join(outputs)}"
+        pics = render_previews(staging / "report", n_cameras=2, n_frames=3)
+        return (f"baked {res['frames']} frames with {res['cameras']} cameras into {', '.join(outputs)}; "
+                f"{len(pics)} Workbench views over the footage in report/")
     return finish
 
 

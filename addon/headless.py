@@ -18,9 +18,11 @@ import argparse
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from ..core.errors import MocapError
 
-__all__ = ["bake_take", "main", "add_bake_arguments", "run_bake", "drain", "OUTPUTS"]
+__all__ = ["bake_take", "render_previews", "main", "add_bake_arguments", "run_bake", "drain", "OUTPUTS"]
 
 OUTPUTS = ("blend", "glb", "fbx", "bvh")
 
@@ -78,7 +80,10 @@ def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_pat
     model = BodyModel.load_json(model_path) if model_path else default_model(stature, build)
     take = None
     if take_dir is not None:
-        take = open_take(take_dir, calibration=calibration)
+        # absolute footage paths: the .blend is saved in a staging folder and moved, so
+        # paths relative to it would break (and a relative take path is relative to the
+        # shell's folder, not to the .blend)
+        take = open_take(Path(take_dir).resolve(), calibration=calibration)
         rig = take.rig
     elif calibration is not None:
         rig = read_calibration(calibration)
@@ -111,9 +116,32 @@ def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_pat
                                                 formats=formats, bvh_up=bvh_up)))
     if "blend" in outputs:
         path = (out_dir / f"{basename}.blend").resolve()
-        bpy.ops.wm.save_as_mainfile(filepath=str(path), check_existing=False)
+        bpy.ops.wm.save_as_mainfile(filepath=str(path), check_existing=False, relative_remap=False)
         result["blend"] = path
     return result
+
+
+def render_previews(out_dir, *, n_cameras: int = 2, n_frames: int = 3) -> list:
+    """Workbench renders of the baked body over the footage (addon.preview) in the current
+    scene: ``n_cameras`` imported cameras spread over the rig, ``n_frames`` frames spread
+    over the take -> ``out_dir/blender_<camera>_<frame>.png``."""
+    import bpy
+
+    from . import preview, rig_import
+
+    scene = bpy.context.scene
+    cams = rig_import.camera_objects(scene)
+    if not cams:
+        return []
+    pick = [cams[int(i)] for i in np.unique(np.linspace(0, len(cams) - 1, min(n_cameras, len(cams))).round())]
+    f0, f1 = scene.frame_start, scene.frame_end
+    frames = np.unique(np.linspace(f0, f1, min(n_frames, f1 - f0 + 1)).round().astype(int))
+    out = []
+    for cam in pick:
+        for f in frames:
+            out.append(preview.render_overlay(scene, cam, Path(out_dir) / f"blender_{cam.name}_{f:04d}.png",
+                                              frame=int(f)))
+    return out
 
 
 def add_bake_arguments(p: argparse.ArgumentParser) -> None:
