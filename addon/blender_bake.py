@@ -1,8 +1,10 @@
-"""``blender -b -P addon/blender_bake.py -- bake --poses POSES --out DIR [--take TAKE] ...``
+"""``blender -b -P addon/blender_bake.py -- run TAKE --out DIR`` (or ``-- bake --poses ...``)
 
-Bakes a poses.json onto a freshly built armature (with the take's cameras and footage
-when ``--take`` is given) and writes ``DIR/take.blend``, ``take.glb``, ``take.fbx``,
-``take.bvh``.  Options after ``--`` are :func:`addon.headless.main`'s (``-- bake --help``).
+The ``mocap`` command line inside Blender: ``run`` processes a take from footage to
+``DIR/take.blend``, ``take.glb``, ``take.fbx``, ``take.bvh`` (and the joints, poses and
+report); ``bake`` bakes a given poses.json onto a freshly built armature (with the take's
+cameras and footage when ``--take`` is given).  Options after ``--`` are those of
+``mocap`` itself (``-- run --help``).
 
 Run as a script, this file is not inside a package: it loads the repository it lives in
 as the package ``mocap`` (unless one is importable already), so it works with a bare
@@ -34,5 +36,5 @@ def _argv():
 
 if __name__ == "__main__":
     _package()
-    headless = importlib.import_module("mocap.addon.headless")
-    sys.exit(headless.main(_argv()))
+    cli = importlib.import_module("mocap.cli")
+    sys.exit(cli.main(_argv()))
