@@ -19,7 +19,7 @@ from .errors import MocapError
 from .joints_io import JOINTS, read_joints_csv
 from .report_images import contact_sheet, save_png
 
-__all__ = ["run_demo", "PreparedTake", "FrameResult", "prepare_take", "frame_stages", "StageLog", "draw_skeleton", "processing_rig", "read_frame", "background_models",
+__all__ = ["run_demo", "prefetch_frames", "PreparedTake", "FrameResult", "prepare_take", "frame_stages", "StageLog", "draw_skeleton", "processing_rig", "read_frame", "background_models",
            "draw_voxels", "ground_truth_voxels", "label_iou"]
 
 #: Bones drawn between joint centres (indices into JOINTS).
@@ -99,6 +99,46 @@ def _fit(image: np.ndarray, camera, scale: float) -> np.ndarray:
 def read_frame(take, f: int, scale: float = 1.0) -> list[np.ndarray]:
     """Frame ``f`` of every camera, cropped to the calibration and resized by ``scale``."""
     return [_fit(im, cam, scale) for im, cam in zip(take.frame(f), take.rig)]
+
+
+def prefetch_frames(take, frames, scale: float = 1.0, depth: int = 2):
+    """Yield ``(f, images)`` for ``frames`` in order, decoding the next ``depth`` frames in
+    a background thread while the caller works on the current one (image decoding
+    releases the GIL, so on two cores it overlaps the tracker's work).  A decode error is
+    raised at the frame it belongs to."""
+    import queue
+    import threading
+
+    frames = list(frames)
+    q: queue.Queue = queue.Queue(maxsize=max(1, depth))
+    stop = threading.Event()
+
+    def work():
+        for f in frames:
+            if stop.is_set():
+                return
+            try:
+                item = (f, read_frame(take, f, scale), None)
+            except BaseException as exc:  # handed to the consumer, raised there
+                item = (f, None, exc)
+            while not stop.is_set():
+                try:
+                    q.put(item, timeout=0.1)
+                    break
+                except queue.Full:
+                    continue
+
+    t = threading.Thread(target=work, name="mocap-prefetch", daemon=True)
+    t.start()
+    try:
+        for _ in frames:
+            f, imgs, exc = q.get()
+            if exc is not None:
+                raise exc
+            yield f, imgs
+    finally:
+        stop.set()
+        t.join()
 
 
 def background_models(take, cfg: Config, *, extra_takes=(), scale: float = 1.0, max_frames: int = 40):
@@ -260,8 +300,7 @@ def frame_stages(prep: PreparedTake, frames=None, *, bottom_up: bool = True, pre
     vol = prep.carver.volume
     centre = 0.5 * (np.asarray(vol.lo[:2]) + np.asarray(vol.hi[:2]))
     prev, prev_sel = previous, None
-    for f in (prep.frames if frames is None else frames):
-        imgs = read_frame(prep.take, f, prep.scale)
+    for f, imgs in prefetch_frames(prep.take, prep.frames if frames is None else frames, prep.scale):
         t0 = time.perf_counter()
         res = segment_frames(prep.models, imgs)
         t1 = time.perf_counter()
