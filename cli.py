@@ -29,23 +29,27 @@ def _config(args):
     return load_config(args.config, args.overrides)
 
 
-def blender_finish(outputs=("blend", "glb", "fbx", "bvh")):
+def blender_finish(out_dir, outputs=("blend", "glb", "fbx", "bvh")):
     """The ``finish`` hook of :func:`core.run.run_take` that bakes the staged poses and
     model into Blender (take.blend / .glb / .fbx / .bvh) with the ``bpy`` module; without
-    ``bpy`` it says so and the run's other outputs still land."""
+    ``bpy`` it says so and the run's other outputs still land.  Footage with lens
+    distortion is undistorted into ``out_dir/footage/`` for the (pinhole) Blender cameras;
+    it is written there directly, not staged, because the .blend refers to it by path."""
 
     def finish(staging: Path, take) -> str:
         try:
             import bpy  # noqa: F401
         except ImportError:
             return "Blender outputs skipped: the bpy module is not importable (pip install bpy==5.0.1)"
-        from .addon.headless import bake_take, render_previews
+        from .addon.headless import bake_take, render_previews, undistort_footage
 
+        footage = undistort_footage(take, Path(out_dir) / "footage")
         res = bake_take(staging, staging / "poses.json", take_dir=take.path,
-                        model_path=staging / "model.json", outputs=outputs)
+                        model_path=staging / "model.json", outputs=outputs, footage_dir=footage)
         pics = render_previews(staging / "report", n_cameras=2, n_frames=3)
         return (f"baked {res['frames']} frames with {res['cameras']} cameras into {', '.join(outputs)}; "
-                f"{len(pics)} Workbench views over the footage in report/")
+                f"{len(pics)} Workbench views over the footage in report/"
+                + (f"; undistorted footage for the cameras in {footage}" if footage else ""))
     return finish
 
 
@@ -116,7 +120,7 @@ def cmd_run(args) -> int:
 
     cfg = _config(args)
     res = run_take(args.take, args.out, cfg, model_path=args.model, background_from=args.background_from,
-                   finish=None if args.no_blender else blender_finish(), resume=args.resume,
+                   finish=None if args.no_blender else blender_finish(args.out), resume=args.resume,
                    chunk_frames=args.chunk_frames,
                    progress=None if args.quiet else tqdm_progress(f"mocap run {Path(args.take).name}"))
     print(res.text())

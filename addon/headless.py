@@ -22,7 +22,7 @@ import numpy as np
 
 from ..core.errors import MocapError
 
-__all__ = ["bake_take", "render_previews", "main", "add_bake_arguments", "run_bake", "drain", "OUTPUTS"]
+__all__ = ["bake_take", "undistort_footage", "render_previews", "main", "add_bake_arguments", "run_bake", "drain", "OUTPUTS"]
 
 OUTPUTS = ("blend", "glb", "fbx", "bvh")
 
@@ -40,7 +40,7 @@ def drain(gen):
 def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_path=None,
               stature: float = 1.75, build: float = 1.0, outputs=OUTPUTS, frame_start: int = 1,
               bvh_up: str = 'Y', show_footage: bool = True, reset: bool = True,
-              basename: str = "take") -> dict:
+              basename: str = "take", footage_dir=None) -> dict:
     """Build the scene from scratch, bake ``poses_path`` and write ``outputs`` into ``out_dir``.
 
     Parameters
@@ -58,6 +58,9 @@ def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_pat
     outputs : iterable of {"blend", "glb", "fbx", "bvh"}
     reset : bool
         Start from an empty scene (``read_homefile(use_empty=True)``).
+    footage_dir : path-like, optional
+        ``<camera>/NNNNNN.jpg`` image sequences to show behind the cameras instead of the
+        take's own footage (the undistorted frames of :func:`undistort_footage`).
 
     Returns
     -------
@@ -99,9 +102,14 @@ def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_pat
     context = bpy.context
     scene = context.scene
     cams = []
+    sources = take.sources if take is not None else None
+    if footage_dir is not None and rig is not None:
+        from ..core.take import _probe_images
+
+        sources = [_probe_images(Path(footage_dir).resolve() / cam.name) for cam in rig]
     if rig is not None:
         cams = drain(rig_import.import_rig_iter(
-            scene, rig, sources=take.sources if take is not None else None,
+            scene, rig, sources=sources,
             fps=take.fps if take is not None else seq.fps,
             frame_count=take.frame_count if take is not None else None,
             frame_start=frame_start, show_footage=show_footage))
@@ -119,6 +127,30 @@ def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_pat
         bpy.ops.wm.save_as_mainfile(filepath=str(path), check_existing=False, relative_remap=False)
         result["blend"] = path
     return result
+
+
+def undistort_footage(take, out_dir, *, min_px: float = 1.0):
+    """Write the take's frames undistorted into ``out_dir/<camera>/`` (JPEG sequences) when
+    some camera's lens distortion moves pixels by more than ``min_px`` (Blender cameras are
+    pinhole: distorted footage would not line up with them).  Returns ``out_dir``, or None
+    when no camera needs it.  Written into a temporary folder and renamed, so an
+    interrupted write leaves no partial sequence."""
+    import os
+    import shutil
+
+    from ..core.undistort import write_undistorted_take
+    from .rig_import import distortion_px
+
+    if max((distortion_px(c) for c in take.rig), default=0.0) <= min_px:
+        return None
+    out = Path(out_dir)
+    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    write_undistorted_take(take, tmp)
+    if out.exists():
+        shutil.rmtree(out)
+    os.replace(tmp, out)
+    return out
 
 
 def render_previews(out_dir, *, n_cameras: int = 2, n_frames: int = 3) -> list:

@@ -35,8 +35,12 @@ def test_cli_command_run_inside_blender(ext, scene, small_take, tmp_path):
     cams = [o for o in sc.objects if o.type == 'CAMERA']
     arms = [o for o in sc.objects if o.type == 'ARMATURE']
     assert len(cams) == 4 and len(arms) == 1
-    assert all(c.data.background_images and Path(bpy.path.abspath(c.data.background_images[0].image.filepath)).exists()
-               for c in cams)                                  # the footage is found after the move
+    # the footage is found after the move, and it is the undistorted copy (the synthetic
+    # cameras have a few pixels of lens distortion; Blender cameras are pinhole)
+    for c in cams:
+        img = Path(bpy.path.abspath(c.data.background_images[0].image.filepath))
+        assert img.exists() and img.parent == (out / "footage" / c.name).resolve(), img
+    assert len(list((out / "footage" / cams[0].name).glob("*.jpg"))) == 8
     assert (sc.frame_start, sc.frame_end) == (1, 8)
     bpy.ops.wm.read_homefile(use_empty=True)
     # the glb re-imports with the tracked motion: the head bone's base is the head

@@ -136,7 +136,8 @@ def test_unexpected_errors_are_retried_then_reported(tmp_path):
 
 
 def test_take_task_adapts_run_take(monkeypatch, tmp_path):
-    """take_task calls core.run.run_take with what it accepts and returns a plain dict."""
+    """take_task calls core.run.run_take (resume passed on) and returns a plain dict with
+    run_take's status ("partial" when frames failed) and message."""
     import mocap.core.run as run_mod
     from mocap.core.batch import take_task
 
@@ -144,21 +145,14 @@ def test_take_task_adapts_run_take(monkeypatch, tmp_path):
 
     class Result:
         outputs = {"poses.json": tmp_path / "poses.json"}
-        summary = {"frames": 7}
+        summary = {"frames": 7, "status": "partial", "message": "2 of 7 frames could not be tracked"}
 
-    def fake(take_path, out_dir, config=None, *, model_path=None, progress=None):
-        seen.update(take=take_path, out=out_dir, progress=progress)
+    def fake(take_path, out_dir, config=None, *, resume=False):
+        seen.update(take=take_path, out=out_dir, resume=resume)
         return Result()
 
     monkeypatch.setattr(run_mod, "run_take", fake)
     got = take_task("T", "O", None, resume=True, progress=False)
-    assert got == {"status": "ok", "message": "", "outputs": {"poses.json": str(tmp_path / "poses.json")}, "frames": 7}
-    assert seen == {"take": "T", "out": "O", "progress": None}
-
-    def fake_resumable(take_path, out_dir, config=None, *, resume=False):
-        seen["resume"] = resume
-        return Result()
-
-    monkeypatch.setattr(run_mod, "run_take", fake_resumable)
-    take_task("T", "O", None, resume=True)
-    assert seen["resume"] is True
+    assert got == {"status": "partial", "message": "2 of 7 frames could not be tracked",
+                   "outputs": {"poses.json": str(tmp_path / "poses.json")}, "frames": 7}
+    assert seen == {"take": "T", "out": "O", "resume": True}
