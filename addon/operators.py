@@ -307,8 +307,9 @@ class MOCAP_OT_track(_StepOperator, bpy.types.Operator):
         res, baked = result
         st = list(res.status)
         lost = sum(x == "failed" for x in st)
+        unsure = sum(x == "uncertain" for x in st)
         return (f"tracked {len(st)} frames at {res.fps:.1f} frames/s"
-                + (f", {lost} failed" if lost else "")
+                + (f", {lost} failed" if lost else "") + (f", {unsure} uncertain" if unsure else "")
                 + f"; baked into '{baked.action.name}'")
 
 

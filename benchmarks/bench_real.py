@@ -11,10 +11,30 @@ Both takes (Demo_SinglePerson, Demo_Batch/Trial_2; 4 cameras, 1080x1920 at 0.5 s
 * ``real_<take>_bottomup_registration_rate``: frames the bottom-up stage registers, run on
   the subject's voxels;
 * ``real_<take>_hull_iou_<camera>`` (median over frames) and ``_hull_iou_min_camera``: the
-  subject's hull projected into each camera against that camera's mask, a stand-in for
-  the model-silhouette IoU until the tracker runs here.
+  subject's hull projected into each camera against that camera's mask.
 
-Skipped (empty dict) when the demo data cannot be fetched.
+End to end (``mocap run`` without Blender, :func:`mocap.core.run.run_take`; issue 8), the
+checks that need no ground truth (:mod:`mocap.core.quality`, report/quality.json):
+
+* ``real_iou_median_min_camera``: Demo_SinglePerson's lowest per-camera median IoU of the
+  tracked model and the subject's silhouette (the mask cut to the subject); the goal is
+  >= 0.7; ``real_<take>_iou_median_<camera>`` per camera, ``real_<take>_iou_raw_median_min_camera``
+  against the raw background-subtraction masks;
+* ``real_<take>_left_right_consistency``: fraction of frame transitions with no left/right
+  swap of the limbs;
+* ``real_<take>_frames``, ``_frames_posed`` (frames with a pose), ``_frames_confident``
+  (status tracked or reinitialised: confidence >= [tracking] min_confidence),
+  ``_touching_flagged`` (frames flagged "touching" in poses.json) and
+  ``_touching_frames_quality`` (the same test run again by the quality check);
+* ``real_<take>_acquisition_registered`` (bottom-up registered frames of those examined),
+  ``_acquisition_default_model`` (1: too few registered, the average body at the hull's
+  stature was used), ``_stature_m``;
+* ``real_<take>_e2e_fps``: frames per second of the whole run (background, acquisition,
+  tracking, report).
+
+The front-end figures use every 10th frame when the end-to-end run is measured too
+(to keep the benchmark near 6 minutes).  Skipped (empty dict) when the demo data cannot
+be fetched.
 """
 from __future__ import annotations
 
@@ -123,7 +143,46 @@ def _take_metrics(path, tag: str, quick: bool, verbose: bool = False, variant: s
     return out
 
 
-def run(quick: bool = False, verbose: bool = False) -> dict:
+def _end_to_end(path, tag: str, cfg, out_dir, background_from=()) -> dict:
+    """``mocap run`` (no Blender) on one take; the quality figures of its report."""
+    import json
+
+    from mocap.core.run import run_take
+
+    t0 = time.perf_counter()
+    res = run_take(path, out_dir, cfg, background_from=background_from)
+    wall = time.perf_counter() - t0
+    rep = json.loads((Path(out_dir) / "report" / "summary.json").read_text())
+    q = rep.get("quality", {})
+    st = rep.get("status", {})
+    acq = res.summary.get("acquisition", {})
+    F = int(rep.get("frames", 0))
+    out = {
+        f"real_{tag}_frames": F,
+        f"real_{tag}_frames_posed": F - int(st.get("failed", 0)),
+        f"real_{tag}_frames_confident": int(st.get("tracked", 0)) + int(st.get("reinitialised", 0)),
+        f"real_{tag}_touching_flagged": int(rep.get("touching_frames_flagged", 0)),
+        f"real_{tag}_touching_frames_quality": int(q.get("touching_frames", 0)),
+        f"real_{tag}_left_right_consistency": float(q.get("left_right_consistency", float("nan"))),
+        f"real_{tag}_confidence_mean": float(rep.get("confidence_mean", float("nan"))),
+        f"real_{tag}_acquisition_registered": int(acq.get("registered", 0)),
+        f"real_{tag}_acquisition_examined": int(acq.get("frames_examined", 0)),
+        f"real_{tag}_acquisition_default_model": int(acq.get("method") == "default"),
+        f"real_{tag}_stature_m": float(acq.get("stature_m", float("nan"))),
+        f"real_{tag}_e2e_fps": F / max(wall, 1e-9),
+        f"real_{tag}_e2e_s": wall,
+    }
+    for k, v in (q.get("iou_median") or {}).items():
+        if v is not None:
+            out[f"real_{tag}_iou_median_{k}"] = float(v)
+    if q.get("iou_median_min_camera") is not None:
+        out[f"real_{tag}_iou_median_min_camera"] = float(q["iou_median_min_camera"])
+    if q.get("iou_raw_median_min_camera") is not None:
+        out[f"real_{tag}_iou_raw_median_min_camera"] = float(q["iou_raw_median_min_camera"])
+    return out
+
+
+def run(quick: bool = False, verbose: bool = False, end_to_end: bool = True) -> dict:
     try:
         from sample_scenes.pose2sim_demo import fetch
 
@@ -135,8 +194,19 @@ def run(quick: bool = False, verbose: bool = False) -> dict:
 
     cfg = load_config(overrides=["take.image_scale=0.5"])
     out = {}
-    out.update(_take_metrics(base / "Demo_SinglePerson", "single", quick, verbose, cfg=cfg))
-    out.update(_take_metrics(base / "Demo_Batch" / "Trial_2", "trial2", quick, verbose, cfg=cfg))
+    step = 10 if end_to_end else 0
+    out.update(_take_metrics(base / "Demo_SinglePerson", "single", quick, verbose, cfg=cfg, step=step))
+    out.update(_take_metrics(base / "Demo_Batch" / "Trial_2", "trial2", quick, verbose, cfg=cfg, step=step))
+    if end_to_end:
+        e2e = ROOT / "build" / "cache" / "bench_real"
+        # 4 cameras, no plates: too few frames register to acquire the model (measured and
+        # reported), so the end-to-end runs accept the average body at the measured height
+        ecfg = load_config(overrides=["take.image_scale=0.5", "acquisition.fallback_default_model=true"]
+                           + (["take.stop=40"] if quick else []))
+        out.update(_end_to_end(base / "Demo_SinglePerson", "single", ecfg, e2e / "single"))
+        out.update(_end_to_end(base / "Demo_Batch" / "Trial_2", "trial2", ecfg, e2e / "trial2"))
+        if "real_single_iou_median_min_camera" in out:
+            out["real_iou_median_min_camera"] = out["real_single_iou_median_min_camera"]
     return out
 
 

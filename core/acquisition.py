@@ -52,7 +52,8 @@ from .errors import ConfigError, MocapError
 
 __all__ = ["AcquisitionConfig", "AcquisitionError", "Acquisition", "fit_pose_to_joints",
            "select_key_frames", "acquire", "acquire_prepared", "acquire_take", "radial_residuals",
-           "stature_from_limbs", "fit_skeleton_model", "fit_voxel_model", "progress_total"]
+           "stature_from_limbs", "fit_skeleton_model", "fit_voxel_model", "progress_total",
+           "fallback_acquisition", "stature_from_hull_heights"]
 
 
 class AcquisitionError(MocapError):
@@ -404,6 +405,11 @@ class AcquisitionConfig:
     max_frames: int = 0
     #: acquire_take: key frames drawn in the report (model over the voxels and images)
     report_frames: int = 4
+    #: acquire_prepared: with fewer registered frames than min_key_frames, use the average
+    #: body (default_model) at the stature measured from the subject's hull height instead
+    #: of failing (said in the summary: "default model"); false (the default): raise
+    #: AcquisitionError, saying how many frames registered and why the others did not
+    fallback_default_model: bool = False
 
     def __post_init__(self):
         if self.n_key_frames < 1:
@@ -422,6 +428,11 @@ class AcquisitionConfig:
             raise ConfigError(f"[acquisition] frame_stride must be >= 1, got {self.frame_stride}")
         if self.tolerance_m < 0:
             raise ConfigError(f"[acquisition] tolerance_m must be >= 0, got {self.tolerance_m}")
+
+
+def _finite_or_none(x):
+    x = float(x)
+    return x if math.isfinite(x) else None
 
 
 @dataclass(frozen=True, eq=False)
@@ -474,6 +485,9 @@ class Acquisition:
     initial_model: BodyModel | None = None
     skeleton_poses: list = field(default_factory=list)
     n_registered: int = 0
+    #: "acquired" (paper Section 3) or "default" (too few registered frames: the average
+    #: body at the stature measured from the hull height, :func:`fallback_acquisition`)
+    method: str = "acquired"
 
     def write(self, out_dir) -> dict:
         """Write ``model.json``, ``poses.json`` (the key-frame poses), ``summary.txt`` and
@@ -486,21 +500,28 @@ class Acquisition:
 
     def summary_dict(self) -> dict:
         """The summary as JSON-ready numbers (metres) and lists."""
-        return {"line": self.summary().splitlines()[0],
+        return {"line": self.summary().splitlines()[0], "method": self.method,
                 "key_frames": [int(f) for f in self.frames],
                 "frames_examined": int(self.n_frames), "registered": int(self.n_registered),
                 "rejected": {k: int(v) for k, v in self.rejected.items()},
                 "stature_m": float(self.stature_m),
                 "stature_estimate_m": float(self.stature_estimate_m),
                 "bone_lengths_m": {k: float(v) for k, v in self.model.bone_lengths.items()},
-                "skeleton_residual_m": float(self.skeleton_residual_m),
-                "voxel_residual_m": float(self.residual_m)}
+                "skeleton_residual_m": _finite_or_none(self.skeleton_residual_m),
+                "voxel_residual_m": _finite_or_none(self.residual_m)}
 
     def summary(self) -> str:
         """A few lines for the terminal."""
         m = self.model
         bl = m.bone_lengths
         n_rej = sum(self.rejected.values())
+        if self.method == "default":
+            lines = [f"default model (NOT acquired): bottom-up registered {self.n_registered} of "
+                     f"{self.n_frames} frames examined, too few key frames; the average body at the "
+                     f"stature {self.stature_m * 1000:.0f} mm measured from the subject's hull height"]
+            for reason, c in sorted(self.rejected.items(), key=lambda kv: -kv[1]):
+                lines.append(f"  rejected {c:4d}: {reason}")
+            return "\n".join(lines)
         lines = [f"model acquisition: {len(self.key_frames)} key frames used of {self.n_frames} "
                  f"frames examined ({self.n_registered} registered by bottom-up; {n_rej} rejected)"]
         for reason, c in sorted(self.rejected.items(), key=lambda kv: -kv[1]):
@@ -1159,7 +1180,9 @@ def _too_few(n_ok: int, n_total: int, need: int, rejected: dict, where: str = ""
             lines.append(f"  {c:4d} x {reason}")
     lines.append("Use a take where the subject holds the arms and legs away from the body "
                  "for a while (a range-of-motion start), examine more frames "
-                 "([acquisition] frame_stride = 1), or lower [acquisition] min_key_frames.")
+                 "([acquisition] frame_stride = 1), or lower [acquisition] min_key_frames; "
+                 "or accept the average body scaled to the subject's hull height "
+                 "(--set acquisition.fallback_default_model=true), which is not the subject's shape.")
     return AcquisitionError("\n".join(lines))
 
 
@@ -1340,12 +1363,15 @@ def acquire_prepared(prep, config: AcquisitionConfig | None = None, *, progress=
     frames = list(prep.frames)[::acfg.frame_stride]
     if acfg.max_frames:
         frames = frames[:acfg.max_frames]
-    results, numbers = [], []
+    results, numbers, heights = [], [], []
     bar = _bar(len(frames), "bottom-up", bars)
     try:
         for j, fr in enumerate(frame_stages(prep, frames)):
             results.append(fr.bottom_up)
             numbers.append(fr.frame)
+            if fr.voxels is not None and fr.voxels.count:
+                z = np.asarray(fr.voxels.centres)[:, 2]
+                heights.append(float(z.max() - z.min() + fr.voxels.voxel_size))
             n_ok = sum(1 for r in results if r is not None and r.ok)
             if bar is not None:
                 bar.update(1)
@@ -1357,8 +1383,16 @@ def acquire_prepared(prep, config: AcquisitionConfig | None = None, *, progress=
             bar.close()
     n_ok = sum(1 for r in results if r is not None and r.ok)
     if n_ok < acfg.min_key_frames:
-        raise _too_few(n_ok, len(results), acfg.min_key_frames, _rejections(results),
-                       where=f"{Path(str(prep.take.path))}: ")
+        if not (acfg.fallback_default_model and heights):
+            raise _too_few(n_ok, len(results), acfg.min_key_frames, _rejections(results),
+                           where=f"{Path(str(prep.take.path))}: ")
+        acq = fallback_acquisition(heights, results, n_ok)
+        object.__setattr__(acq, "_results", results)
+        object.__setattr__(acq, "_prep", prep)
+        object.__setattr__(acq, "_config", acfg)
+        if progress is not None:
+            progress(1.0, "default model (too few registered frames)")
+        return acq
     total = progress_total(acfg)
     done = [0]
     bar = _bar(total, "acquisition", bars)
@@ -1381,6 +1415,33 @@ def acquire_prepared(prep, config: AcquisitionConfig | None = None, *, progress=
     return acq
 
 
+def stature_from_hull_heights(heights_m) -> float:
+    """The subject's stature from the vertical extents of its visual hull (metres): the
+    90th percentile over frames (a hull is hardly taller than the standing body, the head's
+    top and the soles bound it, but often shorter: bending, crouching, a head the carving
+    lost), limited to 1.4 .. 2.1 m."""
+    h = np.asarray(heights_m, dtype=np.float64)
+    h = h[np.isfinite(h) & (h > 0.5)]
+    if h.size == 0:
+        return 1.75
+    return float(np.clip(np.percentile(h, 90), 1.4, 2.1))
+
+
+def fallback_acquisition(heights_m, results: Sequence, n_registered: int) -> Acquisition:
+    """The average body (:func:`mocap.core.body_model.default_model`) at the stature of
+    :func:`stature_from_hull_heights`, for takes where bottom-up registers too few frames
+    for the paper's acquisition (Section 3).  ``method`` is "default": it is not the
+    subject's own model, and the summary says so."""
+    from .body_model import default_model
+
+    H = stature_from_hull_heights(heights_m)
+    model = default_model(H)
+    return Acquisition(model=model, key_frames=[], poses=[], stature_m=model.stature,
+                       stature_estimate_m=H, skeleton_residual_m=float("nan"), residual_m=float("nan"),
+                       rejected=_rejections(results), n_frames=len(results), n_registered=int(n_registered),
+                       method="default")
+
+
 def _write_acquisition(acq: Acquisition, out_dir) -> dict:
     """Write model.json, poses.json (key frames), summary.txt and report/ into
     ``out_dir`` (which must exist); returns {name: path}."""
@@ -1395,6 +1456,10 @@ def _write_acquisition(acq: Acquisition, out_dir) -> dict:
     acfg = getattr(acq, "_config", None) or AcquisitionConfig()
     fps = float(getattr(prep.take, "fps", 30.0) or 30.0) if prep is not None else 30.0
     written = {"model": acq.model.save_json(out / "model.json") or out / "model.json"}
+    (out / "summary.txt").write_text(acq.summary() + "\n")
+    written["summary"] = out / "summary.txt"
+    if not acq.poses:                      # default model: no key frames, no key poses
+        return written
     written["poses"] = write_poses_json(out / "poses.json", PoseSequence.from_poses(
         acq.poses, frames=acq.frames, fps=fps))
     (out / "summary.txt").write_text(acq.summary() + "\n")

@@ -11,9 +11,16 @@ reads in milliseconds)::
       "root_translation": [[x, y, z], ...],            # metres, one per frame
       "rotations": [[[rx, ry, rz] x 15], ...],         # rotation vectors, radians
       "confidence": [1.0, ...],          # optional, per frame, 0..1
-      "status": ["tracked", ...]         # optional, per frame: "tracked",
-                                         # "reinitialised" or "failed" (the tracker's)
+      "status": ["tracked", ...],        # optional, per frame: "tracked",
+                                         # "reinitialised", "uncertain" (posed, low
+                                         # confidence) or "failed" (the tracker's)
+      "flags": [[], ["touching"], ...]   # optional, per frame: a list of flag names
+                                         # (FLAGS; "touching": another person touches
+                                         # the subject), empty when none
     }
+
+``flags`` was added without a version change: readers that do not know it ignore it,
+and files without it read as no flags (``PoseSequence.flags`` None).
 
 ``root_translation`` and ``rotations`` are :class:`~.body_model.Pose` fields per frame.
 Every problem raises :class:`PosesError` naming the file and what is wrong.
@@ -31,10 +38,14 @@ from .body_model import SEGMENTS, Pose
 from .errors import MocapError
 from .joints_io import atomic_write_text
 
-__all__ = ["PoseSequence", "PosesError", "read_poses_json", "write_poses_json", "STATUSES"]
+__all__ = ["PoseSequence", "PosesError", "read_poses_json", "write_poses_json", "STATUSES", "FLAGS"]
 
 #: The per-frame status values a tracker writes.
-STATUSES = ("tracked", "reinitialised", "failed")
+STATUSES = ("tracked", "reinitialised", "uncertain", "failed")
+
+#: The per-frame flags a tracker may set ("touching": another person touches the subject
+#: or is nearer than core.subject's touch distance; its silhouette was cut away).
+FLAGS = ("touching",)
 
 _FORMAT = "mocap.poses"
 _VERSION = 1
@@ -62,6 +73,8 @@ class PoseSequence:
         Frames per second.
     status : tuple of str, optional
         Per-frame tracking status, one of :data:`STATUSES` (None when not given).
+    flags : tuple of tuple of str, optional
+        Per-frame flags, each among :data:`FLAGS` (None when not given).
     """
 
     frames: np.ndarray
@@ -70,6 +83,7 @@ class PoseSequence:
     confidence: np.ndarray
     fps: float = 30.0
     status: tuple | None = None
+    flags: tuple | None = None
 
     def __post_init__(self):
         fr = np.asarray(self.frames)
@@ -103,6 +117,20 @@ class PoseSequence:
             if bad:
                 raise PosesError(f"status values {bad} are not among {list(STATUSES)}")
             object.__setattr__(self, "status", st)
+        if self.flags is not None:
+            if isinstance(self.flags, (str, bytes)):
+                raise PosesError("flags must be a list of lists of flag names, one list per frame")
+            fl = []
+            for v in self.flags:
+                if isinstance(v, (str, bytes)) or not hasattr(v, "__iter__"):
+                    raise PosesError(f"flags must hold one list of flag names per frame, got {v!r}")
+                fl.append(tuple(str(x) for x in v))
+            if len(fl) != n:
+                raise PosesError(f"flags must have one list per frame ({n}), got {len(fl)}")
+            bad = sorted({x for v in fl for x in v} - set(FLAGS))
+            if bad:
+                raise PosesError(f"flag values {bad} are not among {list(FLAGS)}")
+            object.__setattr__(self, "flags", tuple(fl))
         for name, arr in (("frames", fr), ("root_translation", tr), ("rotations", rv), ("confidence", conf)):
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
@@ -121,7 +149,8 @@ class PoseSequence:
         return bool(np.all(np.diff(self.frames) == 1))
 
     @classmethod
-    def from_poses(cls, poses, frames=None, fps: float = 30.0, confidence=None, status=None) -> "PoseSequence":
+    def from_poses(cls, poses, frames=None, fps: float = 30.0, confidence=None, status=None,
+                   flags=None) -> "PoseSequence":
         """Build from a list of :class:`Pose` (frames default to 0, 1, ...)."""
         poses = list(poses)
         if not poses:
@@ -130,7 +159,14 @@ class PoseSequence:
         return cls(frames, np.stack([p.root_translation for p in poses]),
                    np.stack([p.rotations for p in poses]),
                    None if confidence is None else np.asarray(confidence), fps,
-                   None if status is None else tuple(status))
+                   None if status is None else tuple(status),
+                   None if flags is None else tuple(flags))
+
+    def flagged(self, name: str) -> np.ndarray:
+        """(F,) bool: the frames carrying flag ``name`` (all False without flags)."""
+        if self.flags is None:
+            return np.zeros(len(self), bool)
+        return np.array([name in v for v in self.flags], bool)
 
 
 def write_poses_json(path, seq: PoseSequence) -> Path:
@@ -145,6 +181,8 @@ def write_poses_json(path, seq: PoseSequence) -> Path:
     }
     if seq.status is not None:
         data["status"] = list(seq.status)
+    if seq.flags is not None:
+        data["flags"] = [list(v) for v in seq.flags]
     return atomic_write_text(path, json.dumps(data, separators=(",", ":")) + "\n")
 
 
@@ -177,7 +215,8 @@ def read_poses_json(path) -> PoseSequence:
                             np.asarray(data["rotations"], dtype=float),
                             None if data.get("confidence") is None else np.asarray(data["confidence"], dtype=float),
                             data.get("fps", 30.0),
-                            None if data.get("status") is None else tuple(data["status"]))
+                            None if data.get("status") is None else tuple(data["status"]),
+                            None if data.get("flags") is None else data["flags"])
     except PosesError as exc:
         raise PosesError(f"{path}: {exc}") from None
     except (TypeError, ValueError) as exc:

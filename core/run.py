@@ -256,10 +256,15 @@ def run_take(take_path, out_dir, config: Config | None = None, *, model_path=Non
             if resumed:
                 summary["resumed_frames"] = resumed
             failed = [int(f) for f, st in zip(res.frames, res.status) if st == "failed"]
-            summary["status"] = "partial" if failed else "ok"
-            if failed:
-                summary["message"] = (f"{len(failed)} of {len(res.status)} frames could not be tracked "
-                                      f"(first: frame {failed[0]}); poses.json marks them 'failed'")
+            uncertain = sum(st == "uncertain" for st in res.status)
+            summary["status"] = "partial" if failed or uncertain else "ok"
+            if failed or uncertain:
+                summary["message"] = (f"{len(failed)} of {len(res.status)} frames could not be tracked"
+                                      + (f" (first: frame {failed[0]})" if failed else "")
+                                      + (f", {uncertain} tracked with low confidence" if uncertain else "")
+                                      + "; poses.json marks them 'failed' / 'uncertain'")
+            if seq_flags := res.poses.flags:
+                summary["touching_frames"] = int(sum("touching" in f for f in seq_flags))
             write_tracking(staging, prep, model, res)
             summary["tracking"] = res.summary_dict()
             if finish is not None:
@@ -301,12 +306,14 @@ def _track_chunked(prep, model, cfg, ckpt, progress):
         except TrackingError:                # no first pose anywhere in this chunk
             standing = model.standing_pose()
             return [{"root_translation": standing.root_translation, "rotations": standing.rotations,
-                     "confidence": np.float64(0.0), "status": np.str_("failed"),
+                     "confidence": np.float64(0.0), "status": np.str_("failed"), "touching": np.bool_(False),
                      "joints": np.full((len(SEGMENTS), 3), np.nan), "seconds": np.float64(0.0)}
                     for _ in chunk]
         wall = float(r.timings.get("wall", 0.0)) / len(chunk)
+        flags = r.poses.flags or ((),) * len(chunk)
         return [{"root_translation": r.poses.root_translation[i], "rotations": r.poses.rotations[i],
                  "confidence": np.float64(r.confidence[i]), "status": np.str_(r.status[i]),
+                 "touching": np.bool_("touching" in flags[i]),
                  "joints": r.joints[i], "seconds": np.float64(wall)} for i in range(len(chunk))]
 
     def on_chunk(chunk):
@@ -330,6 +337,8 @@ def _track_chunked(prep, model, cfg, ckpt, progress):
     rot = np.stack([recs[j]["rotations"] for j in src])
     conf = np.array([float(r["confidence"]) for r in recs])
     joints = np.stack([r["joints"] for r in recs])
-    seq = PoseSequence(np.asarray(frames), tr, rot, conf, fps=prep.take.fps, status=status)
+    flags = tuple(("touching",) if bool(r["touching"]) else () for r in recs)
+    seq = PoseSequence(np.asarray(frames), tr, rot, conf, fps=prep.take.fps, status=status,
+                       flags=flags if any(flags) else None)
     timings = {"frames": n, "wall": float(sum(float(r["seconds"]) for r in recs)) or (time.perf_counter() - t0)}
     return TrackResult(seq, joints, conf, status, timings), resumed

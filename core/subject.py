@@ -33,7 +33,7 @@ import numpy as np
 from .voxels import Voxels
 
 __all__ = ["SubjectSelection", "select_subject", "silhouette_model_iou", "hull_mask",
-           "hull_silhouette_iou", "label_components"]
+           "hull_silhouette_iou", "label_components", "subject_masks"]
 
 _STRUCT_26 = np.ones((3, 3, 3), dtype=bool)
 
@@ -277,6 +277,54 @@ def hull_mask(camera, voxels: Voxels) -> np.ndarray:
             layer = cv2.dilate(layer, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * rr + 1,) * 2))
         out |= layer
     return out.astype(bool)
+
+
+def subject_masks(rig, masks, hull: Voxels, subject: Voxels, *, margin_px: int = 3) -> list:
+    """The silhouettes cut to the subject: what the tracker should explain.
+
+    In each camera (masks at the cameras' sizes, bool (H, W)):
+
+    * the 8-connected components of the mask that do not touch the subject's projected
+      hull (:func:`hull_mask`, dilated by ``margin_px``) are dropped (false foreground the
+      carving removed: mats, window frames, another camera's shadow);
+    * the pixels where the rest of the hull (``hull`` minus ``subject``: another person,
+      stray blobs) projects, and the subject does not, are cleared (a second person
+      overlapping the subject in the image stays out of the subject's silhouette).
+
+    A mask of ``None`` (an unusable camera) stays None; with an empty ``subject`` the
+    masks are returned unchanged.
+    """
+    import cv2
+
+    if subject is None or subject.count == 0:
+        return list(masks)
+    other = None
+    if hull is not None and hull.count > subject.count:
+        gs = np.asarray(hull.grid_shape, np.int64)
+
+        def key(ix):
+            ix = np.asarray(ix, np.int64)
+            return (ix[:, 0] * gs[1] + ix[:, 1]) * gs[2] + ix[:, 2]
+        rest = ~np.isin(key(hull.indices), key(subject.indices))
+        if rest.any():
+            other = hull.subset(rest)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin_px + 1,) * 2)
+    out = []
+    for cam, m in zip(rig, masks):
+        if m is None:
+            out.append(None)
+            continue
+        m = np.asarray(m, bool)
+        near = cv2.dilate(hull_mask(cam, subject).astype(np.uint8), k) > 0
+        n, lab = cv2.connectedComponents(m.astype(np.uint8), connectivity=8)
+        keep = np.zeros(n, bool)
+        keep[np.unique(lab[near & m])] = True
+        keep[0] = False
+        cut = keep[lab]
+        if other is not None:
+            cut &= ~(hull_mask(cam, other) & ~near)
+        out.append(cut)
+    return out
 
 
 def hull_silhouette_iou(camera, voxels: Voxels, mask) -> float:

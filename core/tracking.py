@@ -27,8 +27,10 @@ For each step t -> t+1 (:class:`Tracker.step`):
 
 The first pose comes from the same two sources (the paper set it by hand): :func:`track`
 tries them on the first frames until one fits, and tracks the frames before it backwards.
-Each frame gets a status: ``"tracked"``, ``"reinitialised"`` or ``"failed"`` (low
-confidence, nothing better found).  Priors: a weak motion prior (``prior_weight``: the
+Each frame gets a status: ``"tracked"``, ``"reinitialised"``, ``"uncertain"`` (confidence
+below ``min_confidence`` but at least ``min_pose_confidence``, nothing better found: the
+pose is kept and tracking goes on from it; real footage with poor silhouettes) or
+``"failed"`` (lower still).  Priors: a weak motion prior (``prior_weight``: the
 correction stays near the prediction in directions no cue sees, such as a hand's twist);
 no joint limits (the paper, Section 5.3, found restricting joints fragile).
 
@@ -57,7 +59,7 @@ __all__ = ["TrackingConfig", "TrackingError", "StepResult", "TrackResult", "Trac
            "register_pixels", "surface_samples", "model_masks", "track_iter", "track",
            "track_take", "STATUSES"]
 
-STATUSES = ("tracked", "reinitialised", "failed")
+STATUSES = ("tracked", "reinitialised", "uncertain", "failed")
 
 
 class TrackingError(MocapError):
@@ -131,6 +133,10 @@ class TrackingConfig:
     search_every: int = 10
     #: a camera's mask with fewer foreground pixels than this is unusable this frame
     min_mask_pixels: int = 150
+    #: a pose below min_confidence but with at least this confidence is "uncertain"
+    #: (kept, and a first pose starts the track; re-initialisation keeps being tried),
+    #: lower is "failed"; real footage with poor silhouettes; 1.0 = never "uncertain"
+    min_pose_confidence: float = 0.3
     #: track(): carve every frame's hull, pick the subject (core.subject.select_subject,
     #: chained frame to frame) and cut the masks to it (core.subject.subject_masks: false
     #: foreground and other persons out); frames where another person touches the subject
@@ -526,7 +532,7 @@ class Tracker:
         sec["render"] = t6 - t5
         status = "tracked"
         if conf < cfg.min_confidence:
-            status = "failed"
+            status = "uncertain" if conf >= cfg.min_pose_confidence else "failed"
             if cfg.reinitialise:
                 cand = self._reinitialise(pose, images, masks, bottom_up, frame) if bottom_up else None
                 if (cand is None or cand[1] < cfg.min_confidence) and hull is not None \
@@ -667,10 +673,11 @@ def _track_one(tracker: Tracker, model: BodyModel, fi: FrameInput, initial_pose,
                     found = (None, 0.0)
                 if found[0] is not None and found[1] > conf:
                     pose, conf = found
-            if pose is None or conf < tracker.config.min_confidence:
+            need = min(tracker.config.min_confidence, tracker.config.min_pose_confidence)
+            if pose is None or conf < need:
                 return StepResult(fi.frame, model.standing_pose(), nan_j, 0.0, "failed", None,
                                   {"total": time.perf_counter() - t0})
-            status = "reinitialised"
+            status = "reinitialised" if conf >= tracker.config.min_confidence else "uncertain"
             tracker.start(pose, fi.images, frame=fi.frame)
             return StepResult(fi.frame, pose, model.joints(pose), conf, status, None,
                               {"total": time.perf_counter() - t0})
@@ -722,7 +729,7 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
     get poses too instead of staying "failed".
     """
     from .bottomup import bottom_up as run_bottom_up
-    from .pipeline import read_frame
+    from .pipeline import prefetch_frames
     from .silhouettes import segment_frames
 
     from .subject import select_subject, subject_masks
@@ -760,9 +767,9 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
 
     def inputs(order):
         prev_sel = None
-        for f in order:
-            t0 = time.perf_counter()
-            imgs = read_frame(prep.take, f, prep.scale)
+        t0 = time.perf_counter()
+        # the next frames decode in a thread while this one is tracked ("read" = waiting)
+        for f, imgs in prefetch_frames(prep.take, order, prep.scale):
             t1 = time.perf_counter()
             masks = list(segment_frames(prep.models, imgs).masks)
             seconds["read"] += t1 - t0
@@ -781,6 +788,7 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
                 seconds["hull"] += time.perf_counter() - t2
             flags.setdefault(int(f), fl)
             yield FrameInput(f, imgs, masks, *lazy(masks, subject), flags=fl)
+            t0 = time.perf_counter()
 
     it = track_iter(model, prep.rig, inputs(frame_list), config, initial_pose=initial_pose)
     bar = None

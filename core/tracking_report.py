@@ -5,7 +5,10 @@
   few cameras spread around the rig;
 * ``confidence.png``: the per-frame confidence with the frames' status, and the joint
   error per frame when the take has ground truth;
-* ``summary.json``: counts of each status, confidence, timings.
+* ``quality.png`` / ``quality.json``: the checks that need no ground truth
+  (:mod:`mocap.core.quality`): model-silhouette IoU per frame and camera, touching
+  frames, left/right consistency of the limbs;
+* ``summary.json``: counts of each status, confidence, timings, the quality summary.
 """
 from __future__ import annotations
 
@@ -75,7 +78,8 @@ def plot_confidence(path, frames, confidence, status, *, error_mm=None, min_conf
     conf = np.asarray(confidence)
     fig, ax = plt.subplots(figsize=(10, 3.6), dpi=100)
     ax.plot(frames, conf, color="0.3", lw=1, label="confidence (silhouette agreement)")
-    colours = {"tracked": "tab:green", "reinitialised": "tab:blue", "failed": "tab:red"}
+    colours = {"tracked": "tab:green", "reinitialised": "tab:blue", "uncertain": "tab:orange",
+               "failed": "tab:red"}
     st = np.asarray(status)
     for k, c in colours.items():
         sel = st == k
@@ -102,7 +106,8 @@ def plot_confidence(path, frames, confidence, status, *, error_mm=None, min_conf
     return path
 
 
-def write_report(out_dir, prep, model, result, *, n_frames: int = 4, n_cameras: int = 4) -> list[Path]:
+def write_report(out_dir, prep, model, result, *, n_frames: int = 4, n_cameras: int = 4,
+                 quality: bool = True) -> list[Path]:
     """Write the overlays, the confidence plot and a summary into ``out_dir``.
 
     ``prep`` is the :class:`~mocap.core.pipeline.PreparedTake` that was tracked, ``result``
@@ -141,7 +146,7 @@ def write_report(out_dir, prep, model, result, *, n_frames: int = 4, n_cameras: 
                                    if "tracking" in prep.config.sections else None))
     summary = {
         "frames": F,
-        "status": {k: int(sum(1 for s in result.status if s == k)) for k in ("tracked", "reinitialised", "failed")},
+        "status": {k: int(sum(1 for s in result.status if s == k)) for k in ("tracked", "reinitialised", "uncertain", "failed")},
         "confidence_mean": float(np.mean(result.confidence)),
         "confidence_min": float(np.min(result.confidence)),
         "frames_per_second": result.fps,
@@ -149,6 +154,15 @@ def write_report(out_dir, prep, model, result, *, n_frames: int = 4, n_cameras: 
     }
     if err is not None:
         summary["mean_joint_error_mm"] = float(np.nanmean(err))
+    flags = getattr(result.poses, "flags", None)
+    if flags is not None:
+        summary["touching_frames_flagged"] = int(sum("touching" in v for v in flags))
+    if quality:
+        from .quality import take_quality, write_quality
+
+        q = take_quality(prep, model, result)
+        written += write_quality(out, q)
+        summary["quality"] = q.summary_dict()
     p = out / "summary.json"
     p.write_text(json.dumps(summary, indent=1))
     written.append(p)

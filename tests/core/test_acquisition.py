@@ -172,3 +172,23 @@ def test_acquire_from_synthetic_voxels_recovers_the_body():
     assert np.median(err) < 3.0 and err.mean() < 6.0
     assert acq.residual_m < 0.012
     assert "key frames used" in acq.summary()
+
+
+def test_fallback_is_the_average_body_at_the_hull_height_and_says_so(tmp_path):
+    from mocap.core.acquisition import fallback_acquisition, stature_from_hull_heights
+
+    h = [1.78, 1.80, 1.79, 1.20, 1.30, 1.81, 1.25]        # crouching frames
+    assert abs(stature_from_hull_heights(h) - float(np.percentile(h, 90))) < 1e-12
+    assert 1.79 < stature_from_hull_heights(h) < 1.81
+    assert stature_from_hull_heights([2.6, 2.7, 2.5]) == 2.1   # limited to a human range
+    assert stature_from_hull_heights([]) == 1.75
+    acq = fallback_acquisition(h, [None, None], 0)
+    assert acq.method == "default" and abs(acq.model.stature - stature_from_hull_heights(h)) < 1e-6
+    assert acq.key_frames == [] and acq.n_registered == 0
+    s = acq.summary_dict()
+    assert s["method"] == "default" and "NOT acquired" in s["line"]
+    assert s["skeleton_residual_m"] is None
+    assert s["rejected"] == {"no voxels (empty visual hull)": 2}
+    w = acq.write(tmp_path)
+    assert (tmp_path / "model.json").exists() and "NOT acquired" in (tmp_path / "summary.txt").read_text()
+    assert "poses" not in w

@@ -109,3 +109,38 @@ def test_status_round_trips_and_stays_optional(tmp_path):
     (tmp_path / "c.json").write_text(json.dumps(bad))
     with pytest.raises(PosesError, match="c.json"):
         read_poses_json(tmp_path / "c.json")
+
+
+def test_flags_round_trip_and_stay_optional(tmp_path):
+    seq = _seq(n=4)
+    assert seq.flags is None and not seq.flagged("touching").any()
+    data = json.loads(write_poses_json(tmp_path / "a.json", seq).read_text())
+    assert "flags" not in data                                   # files without flags unchanged
+    fl = ((), ("touching",), (), ("touching",))
+    seq2 = PoseSequence(seq.frames, seq.root_translation, seq.rotations, seq.confidence, seq.fps,
+                        ("tracked",) * 4, fl)
+    p = write_poses_json(tmp_path / "b.json", seq2)
+    assert json.loads(p.read_text())["flags"] == [[], ["touching"], [], ["touching"]]
+    back = read_poses_json(p)
+    assert back.flags == fl
+    np.testing.assert_array_equal(back.flagged("touching"), [False, True, False, True])
+    # an old file (no "flags" key) reads as no flags; a file with flags but an old reader's
+    # keys only still holds every field it knew
+    old = json.loads(p.read_text())
+    del old["flags"]
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    assert read_poses_json(tmp_path / "old.json").flags is None
+    assert PoseSequence.from_poses([seq.pose(i) for i in range(4)], flags=fl).flags == fl
+    with pytest.raises(PosesError, match="one list per frame"):
+        PoseSequence(seq.frames, seq.root_translation, seq.rotations, None, 30.0, None, fl[:3])
+    with pytest.raises(PosesError, match="not among"):
+        PoseSequence(seq.frames, seq.root_translation, seq.rotations, None, 30.0, None,
+                     ((), ("hugging",), (), ()))
+    with pytest.raises(PosesError, match="one list of flag names"):
+        PoseSequence(seq.frames, seq.root_translation, seq.rotations, None, 30.0, None,
+                     ("touching", (), (), ()))
+    bad = json.loads(p.read_text())
+    bad["flags"] = 3
+    (tmp_path / "c.json").write_text(json.dumps(bad))
+    with pytest.raises(PosesError, match="c.json"):
+        read_poses_json(tmp_path / "c.json")

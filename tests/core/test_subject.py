@@ -114,3 +114,30 @@ def test_hull_mask_matches_the_projected_box():
     ref = np.zeros_like(m)
     ref[int(uv[:, 1].min()):int(uv[:, 1].max()) + 1, int(uv[:, 0].min()):int(uv[:, 0].max()) + 1] = True
     assert hull_silhouette_iou(cam, vox, ref) > 0.95
+
+
+def test_subject_masks_drop_false_foreground_and_the_other_person():
+    """A mask holding the subject, a second person and a blob the carving removed: the
+    cut keeps the subject's pixels only."""
+    from mocap.core.subject import subject_masks
+
+    cam = look_at("c", eye=(0.0, -5.0, 0.9), target=(0.0, 0.0, 0.9), size=(400, 300), fov_x_deg=60)
+    subj, other = _vox(_person(0.0, 0.0)), _vox(_person(0.7, 0.0))
+    full = _vox(_person(0.0, 0.0), _person(0.7, 0.0))
+    ms, mo = hull_mask(cam, subj), hull_mask(cam, other)
+    assert not (ms & mo).any()
+    blob = np.zeros_like(ms)
+    blob[5:25, 5:40] = True                        # false foreground, no voxel behind it
+    mask = ms | mo | blob
+    mask[:, 0] = True                              # joins the blob ... to nothing of the subject
+    (cut,) = subject_masks([cam], [mask], full, subj)
+    assert not (cut & blob).any() and not (cut & mo).any()
+    np.testing.assert_array_equal(cut, ms)
+    # the other person overlapping the subject in the image is cleared where only it projects
+    joined = ms | mo
+    joined[ms.nonzero()[0].max() - 5, :] = True    # a strip joining them in the image
+    (cut2,) = subject_masks([cam], [joined], full, subj)
+    assert (cut2 & mo).sum() == 0 and (cut2 & ms).sum() == ms.sum()
+    # an unusable camera stays None, an empty subject leaves the masks as they are
+    assert subject_masks([cam], [None], full, subj) == [None]
+    assert subject_masks([cam], [mask], full, _vox(np.zeros((0, 3), int)))[0] is mask
