@@ -155,7 +155,8 @@ def write_tracking(staging: Path, prep, model, res) -> None:
     write_report(staging / "report", prep, model, res)
 
 
-def track_to(take_path, model, out_dir, config: Config | None = None, *, progress=None, prep=None):
+def track_to(take_path, model, out_dir, config: Config | None = None, *, progress=None, prep=None,
+             initial_pose=None):
     """Track the take with ``model`` (a BodyModel or a model.json path) and write
     joints.csv, joints.trc, poses.json and report/ into ``out_dir`` (atomically).
     Returns (TrackResult, poses.json path)."""
@@ -169,7 +170,7 @@ def track_to(take_path, model, out_dir, config: Config | None = None, *, progres
     prep = prep or prepare_take(take_path, cfg)
     try:
         with _Staged(out_dir) as staging:
-            res = track(prep, model, cfg.tracking, progress=progress)
+            res = track(prep, model, cfg.tracking, progress=progress, initial_pose=initial_pose)
             write_tracking(staging, prep, model, res)
             publish(staging, Path(out_dir))
     finally:

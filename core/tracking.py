@@ -830,29 +830,14 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
 def track_take(take_path, model_path_or_model, out_dir, config=None, *, progress: bool = True,
                initial_pose: Pose | None = None) -> TrackResult:
     """Track a take folder and write ``DIR/joints.csv``, ``DIR/poses.json`` (with
-    confidence and status), ``DIR/joints.trc`` and ``DIR/report/``.
+    confidence and status), ``DIR/joints.trc`` and ``DIR/report/`` (atomically: the
+    same writer as ``mocap run``, :func:`mocap.core.run.track_to`).
 
     ``config`` is a whole :class:`~mocap.core.config.Config` (default: mocap.toml); its
     ``[tracking]`` section configures the tracker.
     """
-    from .config import load_config
-    from .joints_io import write_joints_csv, write_trc
-    from .pipeline import prepare_take
-    from .poses_io import write_poses_json
-    from .tracking_report import write_report
+    from .run import track_to
 
-    cfg = config or load_config()
-    model = (model_path_or_model if isinstance(model_path_or_model, BodyModel)
-             else BodyModel.load_json(model_path_or_model))
-    prep = prepare_take(take_path, cfg)
-    try:
-        res = track(prep, model, cfg.tracking, initial_pose=initial_pose, progress=progress)
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        write_joints_csv(out / "joints.csv", res.frames, res.joints)
-        write_poses_json(out / "poses.json", res.poses)
-        write_trc(out / "joints.trc", res.frames, res.joints, prep.take.fps)
-        write_report(out / "report", prep, model, res)
-    finally:
-        prep.take.close()
+    res, _ = track_to(take_path, model_path_or_model, out_dir, config, progress=progress,
+                      initial_pose=initial_pose)
     return res
