@@ -27,6 +27,7 @@ respect to segment j's increment (j an ancestor of s, or s itself) is
 """
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -387,7 +388,7 @@ class FrameData:
             self.projector = RigProjector(self.rig)
 
 
-class CueTerm:
+class CueTerm(abc.ABC):
     """One frame's prepared cue: residuals and Jacobians as a function of the pose.
 
     Attributes
@@ -401,12 +402,12 @@ class CueTerm:
     name: str = ""
     huber: float = 3.0
 
+    @abc.abstractmethod
     def residuals(self, posed: PosedModel) -> tuple[np.ndarray, np.ndarray]:
         """Return whitened residuals ``r (M,)`` and ``J = dr / d delta (M, 48)``."""
-        raise NotImplementedError
 
 
-class Cue:
+class Cue(abc.ABC):
     """A cue: built once per run from the tracking config, prepared once per frame.
 
     Subclasses set ``name`` (the config's name for it) and ``stage`` (``"predict"``: it
@@ -420,9 +421,9 @@ class Cue:
     def __init__(self, config):
         self.config = config
 
+    @abc.abstractmethod
     def prepare(self, frame: FrameData) -> CueTerm | None:
         """This frame's term, or None when the cue has no evidence this frame."""
-        raise NotImplementedError
 
 
 _REGISTRY: dict[str, type] = {}
