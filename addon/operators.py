@@ -305,12 +305,7 @@ class MOCAP_OT_track(_StepOperator, bpy.types.Operator):
 
     def done(self, context, result) -> str:
         res, baked = result
-        st = list(res.status)
-        lost = sum(x == "failed" for x in st)
-        unsure = sum(x == "uncertain" for x in st)
-        return (f"tracked {len(st)} frames at {res.fps:.1f} frames/s"
-                + (f", {lost} failed" if lost else "") + (f", {unsure} uncertain" if unsure else "")
-                + f"; baked into '{baked.action.name}'")
+        return f"tracked {res.summary_dict()['line']}; baked into '{baked.action.name}'"
 
 
 class MOCAP_OT_bake(_StepOperator, bpy.types.Operator):

@@ -48,6 +48,7 @@ import numpy as np
 
 from .body_model import (ANTHROPOMETRIC_RATIOS as _AR, JOINTS, PARENTS, SEGMENTS, BodyModel, Pose,
                          matrix_to_rotvec, rotvec_to_matrix)
+from .eigenspace import blas_limit
 from .errors import ConfigError, MocapError
 
 __all__ = ["AcquisitionConfig", "AcquisitionError", "Acquisition", "fit_pose_to_joints",
@@ -1209,18 +1210,8 @@ def acquire(results: Sequence, config: AcquisitionConfig = AcquisitionConfig(), 
     AcquisitionError
         Fewer than ``config.min_key_frames`` registered frames.
     """
-    with _one_blas_thread():
+    with blas_limit(1):
         return _acquire(list(results), config, progress, frame_numbers)
-
-
-def _one_blas_thread():
-    """Small dense solves are many times faster on one BLAS thread than on several."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:                                    # pragma: no cover
-        import contextlib
-        return contextlib.nullcontext()
-    return threadpool_limits(1)
 
 
 def _ankles_from_floor(J: np.ndarray, results: Sequence) -> np.ndarray:

@@ -75,7 +75,7 @@ from scipy.sparse.csgraph import connected_components
 from .errors import MocapError
 from .voxels import Voxels
 
-__all__ = ["EigenmapError", "VoxelGraph", "Eigenmap", "voxel_graph", "laplacian_eigenmap",
+__all__ = ["EigenmapError", "blas_limit", "VoxelGraph", "Eigenmap", "voxel_graph", "laplacian_eigenmap",
            "SOLVERS", "subspace_angles_deg"]
 
 SOLVERS = ("amg", "pyamg", "shift_invert")
@@ -553,12 +553,15 @@ def laplacian_eigenmap(voxels, *, dims: int = 6, solver: str = "amg", neighbourh
     if n < 8 * (k + 2):
         raise EigenmapError(f"only {n} connected voxels: too few to embed in {k} dimensions "
                             "(is the voxel size too coarse or the hull nearly empty?)")
-    with _blas_limit(blas_threads):
+    with blas_limit(blas_threads):
         return _eigenmap(graph, k, solver, tol, maxiter, extra, previous)
 
 
-def _blas_limit(threads: int):
-    """Context limiting BLAS threads (threadpoolctl), or doing nothing."""
+def blas_limit(threads: int):
+    """Context limiting BLAS threads (threadpoolctl; nothing when ``threads`` <= 0).
+
+    Small dense solves (the eigen-solver's blocks, the tracker's 48x48 normal equations,
+    acquisition's fits) are many times faster on one BLAS thread on a busy 2-core machine."""
     import contextlib
 
     if threads <= 0:

@@ -51,6 +51,7 @@ from scipy.spatial.transform import Rotation
 from .body_model import SEGMENTS, BodyModel, Pose
 from .cues import (N_PARAMS, CameraRegistration, FrameData, PosedModel, RigProjector, SurfaceSamples,
                    apply_increment, available_cues, make_cue)
+from .eigenspace import blas_limit
 from .errors import ConfigError, MocapError
 from .poses_io import PoseSequence
 from .render import rasterize, vertex_normals
@@ -372,18 +373,6 @@ class StepResult:
     seconds: dict = field(default_factory=dict)
 
 
-def _one_blas_thread():
-    """Hold BLAS to one thread: the solver's matrices are small (48 x 48, a few thousand
-    rows), and threaded BLAS on them is 10-100x slower on a busy 2-core machine."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover
-        from contextlib import nullcontext
-
-        return nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
-
-
 def _gray(images):
     import cv2
 
@@ -643,7 +632,7 @@ def track_iter(model: BodyModel, rig, frames: Iterable[FrameInput], config: Trac
     tracker = Tracker(model, rig, config)
     nan_j = np.full((len(SEGMENTS), 3), np.nan)
     for fi in frames:
-        with _one_blas_thread():
+        with blas_limit(1):
             res = _track_one(tracker, model, fi, initial_pose, nan_j)
         if res is not None:
             yield res
