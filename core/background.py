@@ -21,7 +21,16 @@ his torso, and a second person who lingers is kept too.  What this module does:
    holds where the background is seen in a third of the frames, the median needs half.
    Its noise sigma comes from the cluster's spread, smoothed over 7 x 7 pixels and kept
    within [0.5, 3] times the camera's typical sigma.
-4. **Optionally** (``iterations`` > 0, off by default) the geometry refines it: masks
+4. **Ghosts** (:func:`repair_ghosts`, on by default): where the subject stood still for
+   most of the frames (the Pose2Sim subject stays on one spot for the whole 1.7 s take) the
+   tightest cluster is the subject himself, and the estimate holds his "ghost": his torso
+   and shorts where the wall and the treadmill should be, so that he vanishes from his own
+   silhouettes whenever he stands there.  A ghost's colours are those of a moving body,
+   so its cluster is wide at its rim (sigma at the cap); the rim, closed and with the
+   holes it encloses filled, is the ghost.  Its background is filled from the
+   surroundings (``cv2.inpaint``) and its sigma raised: a guess, but one that differs
+   from skin and dark cloth where the ghost was the subject.
+5. **Optionally** (``iterations`` > 0, off by default) the geometry refines it: masks
    against the estimate, a tolerant visual hull (``k_missing = 1``), the hull projected
    into every camera plus the camera's own mask (dilated, closed) mark per frame where a
    person may be, and the background becomes the median over the frames where the pixel
@@ -51,7 +60,7 @@ import numpy as np
 from .errors import MocapError
 from .silhouettes import BackgroundModel, SilhouetteConfig, _ratio_mode, _temporal_median, segment_frames
 
-__all__ = ["BackgroundError", "BackgroundEstimate", "estimate_background", "align_take",
+__all__ = ["BackgroundError", "BackgroundEstimate", "estimate_background", "align_take", "repair_ghosts",
            "channel_gains", "modal_background", "subject_region", "masked_median",
            "read_take_frames"]
 
@@ -84,6 +93,9 @@ class BackgroundEstimate:
         The first estimate: "mode" or "median".
     rounds : int
         Rounds of hull-guided re-estimation run.
+    ghosts : dict
+        Camera name -> fraction of the image found to hold a ghost of the subject and
+        filled from its surroundings (:func:`repair_ghosts`).
     """
 
     models: tuple
@@ -93,6 +105,7 @@ class BackgroundEstimate:
     frames_used: tuple = ()
     method: str = "mode"
     rounds: int = 0
+    ghosts: dict = field(default_factory=dict)
 
     def describe(self) -> str:
         worst = max(self.inpainted.values()) if self.inpainted else 0.0
@@ -100,12 +113,64 @@ class BackgroundEstimate:
         how = f"per-pixel {self.method}"
         if self.rounds:
             how += f", then {self.rounds} round(s) of median over the frames the hull leaves free"
+        ghost = max(self.ghosts.values()) if self.ghosts else 0.0
         return (f"ESTIMATED without plates from {n} frames of {len(self.frames_used)} take(s): {how}"
-                + (f"; {worst:.1%} of an image inpainted" if worst else ""))
+                + (f"; {worst:.1%} of an image inpainted" if worst else "")
+                + (f"; ghosts of the subject filled in (up to {ghost:.1%} of an image)" if ghost else ""))
 
 
 # --------------------------------------------------------------------------------------
 # pieces
+
+
+def repair_ghosts(mean: np.ndarray, sigma: np.ndarray, typical, *, ratio: float = 2.5,
+                  close_px: int = 15, grow_px: int = 4, max_hole_fraction: float = 0.05):
+    """Find and fill the subject's ghost in a plate-free background estimate.
+
+    Parameters
+    ----------
+    mean, sigma : (H, W[, C]) float32 arrays
+        The estimate and its per-pixel noise sigma (grey levels) from the tightest
+        cluster (:func:`modal_background`).
+    typical : float or (C,) array
+        The camera's typical sigma.
+    ratio : float
+        A pixel whose sigma (largest channel) is at least ``ratio`` times the typical
+        one is ghost rim: the cluster it was estimated from is made of body colours.
+    close_px, grow_px : int
+        Diameter (pixels) of the closing that joins the rim, and the margin added around
+        the ghost found.
+    max_hole_fraction : float
+        Regions the rim encloses are filled in up to this fraction of the image (a body,
+        not a wall).
+
+    Returns
+    -------
+    mean, sigma : new arrays, the ghost filled from its surroundings (Telea inpainting)
+        and its sigma raised to ``ratio`` times the typical one (the fill is a guess);
+    ghost : (H, W) bool array
+    """
+    s = sigma.max(axis=2) if sigma.ndim == 3 else sigma
+    typ = float(np.max(typical))
+    rim = (s >= ratio * typ).astype(np.uint8)
+    rim = cv2.morphologyEx(rim, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    ell = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (close_px | 1,) * 2)
+    g = cv2.morphologyEx(rim, cv2.MORPH_CLOSE, ell)
+    h, w = g.shape
+    n, lab, st, _ = cv2.connectedComponentsWithStats((g == 0).astype(np.uint8), connectivity=4)
+    x, y, bw, bh, area = st[:, 0], st[:, 1], st[:, 2], st[:, 3], st[:, 4]
+    hole = (x > 0) & (y > 0) & (x + bw < w) & (y + bh < h) & (area <= max_hole_fraction * h * w)
+    hole[0] = False  # label 0 is the rim itself
+    g[hole[lab]] = 1
+    if grow_px > 0:
+        g = cv2.dilate(g, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow_px + 1,) * 2))
+    ghost = g.astype(bool)
+    if not ghost.any():
+        return mean, sigma, ghost
+    mean = _inpaint(mean, ghost)
+    sigma = sigma.copy()
+    sigma[ghost] = np.maximum(sigma[ghost], np.float32(ratio) * np.asarray(typical, np.float32))
+    return mean, sigma, ghost
 
 
 def _grey(img: np.ndarray) -> np.ndarray:
@@ -311,7 +376,8 @@ def estimate_background(takes: Sequence[Mapping[str, np.ndarray]], rig, *, volum
                         voxel_size: float = 0.03, k_missing: int | None = None,
                         column_radius_m: float = 0.0, use_masks: bool = True,
                         initial: str = "mode", mode_fraction: float = 0.3,
-                        shadow_regions=None, inpaint: bool = False, progress=None) -> BackgroundEstimate:
+                        shadow_regions=None, inpaint: bool = False, ghosts: bool = True,
+                        progress=None) -> BackgroundEstimate:
     """Background model per camera from the frames of one or more takes of ``rig``.
 
     Parameters
@@ -359,6 +425,10 @@ def estimate_background(takes: Sequence[Mapping[str, np.ndarray]], rig, *, volum
         (:func:`.silhouettes.floor_shadow_region`; default: the floor around ``volume``, as
         core.pipeline does).  Without them, skin in front of a white wall passes as a
         shadow of it.  The returned models carry none: the caller attaches its own.
+    ghosts : bool
+        Find the subject's ghost in the first estimate (where he stood still for most of
+        the frames) and fill it from its surroundings (:func:`repair_ghosts`); only with
+        ``initial="mode"``, whose cluster spread shows the ghost's rim.
     progress : callable(str), optional
         Called with a line per step.
 
@@ -446,12 +516,16 @@ def estimate_background(takes: Sequence[Mapping[str, np.ndarray]], rig, *, volum
     # noise sigma per pixel from the first estimate's spread (robust to the subject: the
     # tightest cluster / the median absolute deviation), 7x7 smoothed, kept within
     # [0.5, 3] x the camera's typical sigma (a pixel the subject covered for long)
-    sig = {}
+    sig, ghost_frac = {}, {}
     for c in names:
         sp = cv2.blur(spreads[c], (7, 7), borderType=cv2.BORDER_REFLECT)
         typ = np.median(sp.reshape(-1, sp.shape[-1]) if sp.ndim == 3 else sp.ravel(), axis=0)
         typ = np.maximum(typ, config.noise_floor)
         sig[c] = np.clip(sp, 0.5 * typ, 3.0 * typ).astype(np.float32)
+        if ghosts and initial == "mode":
+            meds[c], sig[c], g = repair_ghosts(meds[c], sig[c], typ)
+            plain[c] = meds[c]
+            ghost_frac[c] = float(g.mean())
     del spreads
     if iterations > 0:
         from .silhouettes import floor_shadow_region
@@ -492,7 +566,7 @@ def estimate_background(takes: Sequence[Mapping[str, np.ndarray]], rig, *, volum
     return BackgroundEstimate(tuple(models), inpainted, covered,
                               [{k: v for k, v in a.items()} for a in alignment],
                               tuple(int((take_of == t).sum()) for t in range(len(takes))),
-                              initial, int(iterations))
+                              initial, int(iterations), ghost_frac)
 
 
 def _inpaint(med: np.ndarray, never: np.ndarray) -> np.ndarray:

@@ -11,12 +11,20 @@ paper tracks one subject; this module picks it out after carving:
   voxels, else the nearest centroid), or at the start the person-sized component nearest
   the capture volume's centre (``centre_xy``);
 * small components within ``attach_m`` of it are kept with it (a hand the hull carved off
-  the arm), other persons are dropped;
+  the arm; up to ``fragment_max_m3``), and so are those whose centre lies within
+  ``reach_m`` of its axis; other persons are dropped;
 * **touching**: another person-sized component comes within ``touch_m`` of the subject,
   or the subject's component grew beyond ``merge_ratio`` times the previous subject (two
   people touching are one component).  In the second case the subject's voxels are cut to
   those within ``follow_m`` of the previous subject, and the frame is flagged: the tracker
   should lower its confidence or skip the correction step there.
+* **split**: a component wider than ``split_span_m`` may be two people joined by a bridge
+  of phantom voxels (4 cameras carve little between two people 0.8 m apart).  It is
+  eroded by ``split_erode_m``; when the eroded cores fall into groups whose centres are
+  more than ``split_gap_m`` apart horizontally (two upright bodies, not the torso and the
+  legs of one), each voxel goes to its nearest core's group and the subject is the group
+  that continues the previous subject (else the one nearest the anchor); the frame is
+  flagged touching.
 
 Also here, for the quantitative checks that need no ground truth:
 :func:`silhouette_model_iou` (a mask against a rendered model label image) and
@@ -103,7 +111,9 @@ def _keys(ijk: np.ndarray, shape) -> np.ndarray:
 def select_subject(voxels: Voxels, previous=None, *, centre_xy=None,
                    min_person_m3: float = 0.02, min_person_height_m: float = 1.0,
                    attach_m: float = 0.12, touch_m: float = 0.06, merge_ratio: float = 1.6,
-                   follow_m: float = 0.15, reach_m: float = 0.5) -> SubjectSelection:
+                   follow_m: float = 0.15, reach_m: float = 0.5, split_span_m: float = 1.0,
+                   split_erode_m: float = 0.06, split_gap_m: float = 0.5,
+                   split_core_m3: float = 0.004, fragment_max_m3: float = 0.008) -> SubjectSelection:
     """The subject's part of one frame's hull (see the module docstring).
 
     Parameters
@@ -120,7 +130,9 @@ def select_subject(voxels: Voxels, previous=None, *, centre_xy=None,
     min_person_m3, min_person_height_m : float
         What counts as a person-sized component (volume in cubic metres, vertical extent).
     attach_m : float
-        Smaller components within this distance of the subject belong to it.
+        Smaller components within this distance of the subject belong to it, if they
+        are no larger than ``fragment_max_m3`` (a hand, a forearm; not another person's
+        shoulders that a phantom bridge brought near).
     touch_m : float
         Another person within this distance flags the frame as touching.
     merge_ratio : float
@@ -134,6 +146,10 @@ def select_subject(voxels: Voxels, previous=None, *, centre_xy=None,
         axis are its fragments (a hull whose trunk was carved away falls apart into head,
         arms and legs); without a person-sized component, the largest component this
         close to the anchor (previous subject, else ``centre_xy``) is the subject's core.
+    split_span_m, split_erode_m, split_gap_m, split_core_m3 : float
+        Splitting two joined people (see the module docstring): the horizontal extent
+        (metres) that triggers the test, the erosion radius, the horizontal distance
+        between two bodies' cores, and the smallest core volume (cubic metres).
 
     Returns
     -------
@@ -200,6 +216,22 @@ def select_subject(voxels: Voxels, previous=None, *, centre_xy=None,
             s = int(near[np.argmax(counts[near])]) if near.size else int(np.argmax(counts[1:])) + 1
             reason = "no person-sized component: the largest near the centre"
     sel = lab == s
+    split = False
+    if not merged:
+        parts = _split_people(voxels, sel, split_span_m, split_erode_m, split_gap_m, split_core_m3)
+        if parts is not None:
+            if previous is not None and previous.count:
+                pk = _keys(previous.indices, previous.grid_shape)
+                score = [np.isin(_keys(voxels.indices[p], voxels.grid_shape), pk).sum() for p in parts]
+                if max(score) == 0:
+                    score = [-np.linalg.norm(C[p, :2].mean(0) - anchor) for p in parts]
+            else:
+                score = [-np.linalg.norm(C[p, :2].mean(0) - anchor) for p in parts]
+            keep = parts[int(np.argmax(score))]
+            sel = np.zeros_like(sel)
+            sel[keep] = True
+            split = True
+            reason += f"; split from {len(parts) - 1} other person(s) joined to it"
     if merged:
         from scipy.spatial import cKDTree
 
@@ -225,14 +257,70 @@ def select_subject(voxels: Voxels, previous=None, *, centre_xy=None,
             if other_xy and min(np.linalg.norm(cent[q, :2] - o) for o in other_xy) < \
                     np.linalg.norm(cent[q, :2] - axis_xy):
                 continue  # nearer another person: theirs
-            d, _ = tree.query(voxels.indices[lab == q], k=1)
-            if (d.min() - 1.0) * vs <= attach_m or np.linalg.norm(cent[q, :2] - axis_xy) <= reach_m:
+            if np.linalg.norm(cent[q, :2] - axis_xy) <= reach_m:
                 sel |= lab == q
-    touching = merged or gap <= touch_m
-    n_people = len(people) + (1 if merged else 0)
+                continue
+            if counts[q] * vs ** 3 > fragment_max_m3:
+                continue  # too big for a carved-off hand so far out: someone else's
+            d, _ = tree.query(voxels.indices[lab == q], k=1)
+            if (d.min() - 1.0) * vs <= attach_m:
+                sel |= lab == q
+    touching = merged or split or gap <= touch_m
+    n_people = len(people) + (1 if merged or split else 0)
+    if split:
+        gap = 0.0
     out = voxels.subset(sel)
     return SubjectSelection(out, bool(touching), int(n_people), int(n), int(voxels.count - out.count),
                             float(gap), reason)
+
+
+def _split_people(voxels: Voxels, sel: np.ndarray, span_m: float, erode_m: float, gap_m: float,
+                  core_m3: float):
+    """Index arrays (into ``voxels``) of the people in the component ``sel``, or None when
+    it holds one (see :func:`select_subject`'s ``split_*`` parameters)."""
+    from scipy import ndimage
+    from scipy.spatial import cKDTree
+
+    vs = voxels.voxel_size
+    ijk = voxels.indices[sel]
+    lo, hi = ijk.min(axis=0), ijk.max(axis=0)
+    if max(hi[0] - lo[0], hi[1] - lo[1]) * vs < span_m:
+        return None
+    r = max(1, int(round(erode_m / vs)))
+    grid = np.zeros(tuple(hi - lo + 1 + 2 * r), bool)
+    loc = ijk - lo + r
+    grid[tuple(loc.T)] = True
+    ball = np.linalg.norm(np.mgrid[-r:r + 1, -r:r + 1, -r:r + 1], axis=0) <= r + 1e-9
+    core = ndimage.binary_erosion(grid, structure=ball)
+    lab, n = ndimage.label(core, structure=_STRUCT_26)
+    if n < 2:
+        return None
+    sizes = np.bincount(lab.ravel(), minlength=n + 1)
+    big = [k for k in range(1, n + 1) if sizes[k] * vs ** 3 >= core_m3]
+    if len(big) < 2:
+        return None
+    # group cores whose horizontal centres are near: the torso and legs of one person
+    cents = np.array([np.argwhere(lab == k).mean(axis=0)[:2] * vs for k in big])
+    group = list(range(len(big)))
+    for a in range(len(big)):
+        for b in range(a + 1, len(big)):
+            if np.linalg.norm(cents[a] - cents[b]) <= gap_m:
+                ga, gb = group[a], group[b]
+                group = [ga if g == gb else g for g in group]
+    ids = sorted(set(group))
+    if len(ids) < 2:
+        return None
+    pts, owner = [], []
+    for k, g in zip(big, group):
+        p = np.argwhere(lab == k)
+        pts.append(p)
+        owner.append(np.full(len(p), ids.index(g)))
+    tree = cKDTree(np.concatenate(pts))
+    owner = np.concatenate(owner)
+    _, nearest = tree.query(loc, k=1)
+    who = owner[nearest]
+    idx = np.flatnonzero(sel)
+    return [idx[who == g] for g in range(len(ids))]
 
 
 # --------------------------------------------------------------------------- measures

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from mocap.core.background import (BackgroundError, align_take, channel_gains, estimate_background,
-                                   masked_median, modal_background, subject_region)
+                                   masked_median, modal_background, repair_ghosts, subject_region)
 from mocap.core.camera import Rig, look_at
 from mocap.core.visual_hull import CaptureVolume
 from mocap.core.voxels import Voxels
@@ -185,3 +185,40 @@ def test_modal_background_survives_a_subject_on_most_frames():
     clean = np.clip(np.rint(bg + rng.normal(0, 2.0, size=(n, h, w, 3))), 0, 255).astype(np.uint8)
     _, s_clean = modal_background(clean, fraction=0.3, with_sigma=True)
     assert 1.0 < np.median(s_clean) < 2.8   # the tightest window is a bit tighter than the central one
+
+
+def test_repair_ghosts_fills_a_subject_who_stood_still():
+    """A subject standing on one spot for every frame: his uniformly coloured middle is
+    the tightest cluster (a ghost), his moving rim a wide one.  The rim, closed, and the
+    middle it encloses are found and filled from the surroundings; elsewhere nothing
+    changes."""
+    rng = np.random.default_rng(5)
+    n, h, w = 30, 90, 120
+    yy, xx = np.mgrid[0:h, 0:w]
+    bg = np.stack([80 + 0.5 * xx, 100 + 0.4 * yy, 150 + 0 * xx], -1).astype(np.float64)  # a lit wall
+    r = np.hypot(yy - 45, xx - 60)
+    frames = np.repeat(bg[None], n, 0) + rng.normal(0, 2.0, (n, h, w, 3))
+    for t in range(n):
+        rim = (r < 24 + 4 * np.sin(t)) & (r >= 14)           # moving limbs, changing shading
+        frames[t][rim] = rng.uniform(30, 220, (rim.sum(), 1)) * np.array([0.7, 0.8, 1.0])
+        frames[t][r < 14] = (90, 120, 200) + rng.normal(0, 2.0, (int((r < 14).sum()), 3))   # still torso
+    stack = np.clip(np.rint(frames), 0, 255).astype(np.uint8)
+    mode, spread = modal_background(stack, fraction=0.3, with_sigma=True)
+    sig = cv2.blur(spread, (7, 7))
+    typ = np.median(sig.reshape(-1, 3), axis=0)
+    err_before = np.abs(mode - bg).max(axis=2)
+    assert np.median(err_before[r < 10]) > 40                 # the ghost
+    fixed, sig2, ghost = repair_ghosts(mode, np.clip(sig, 0.5 * typ, 3 * typ).astype(np.float32), typ)
+    assert ghost[r < 20].mean() > 0.98                         # torso and rim found
+    assert ghost[r > 40].mean() < 0.01                         # the rest left alone
+    err_after = np.abs(fixed - bg).max(axis=2)
+    assert np.median(err_after[r < 10]) < 0.2 * np.median(err_before[r < 10])
+    assert np.array_equal(fixed[r > 40], mode[r > 40])
+    assert np.all(sig2[ghost] >= 2.5 * typ.max() - 1e-3)      # the fill is a guess: wide sigma
+    # a background without a ghost comes back unchanged
+    clean = np.clip(np.rint(bg + rng.normal(0, 2.0, (n, h, w, 3))), 0, 255).astype(np.uint8)
+    m2, s2 = modal_background(clean, fraction=0.3, with_sigma=True)
+    s2 = cv2.blur(s2, (7, 7))
+    t2 = np.median(s2.reshape(-1, 3), axis=0)
+    f2, _, g2 = repair_ghosts(m2, np.clip(s2, 0.5 * t2, 3 * t2).astype(np.float32), t2)
+    assert g2.mean() < 0.002 and np.array_equal(f2[~g2], m2[~g2])

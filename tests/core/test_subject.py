@@ -141,3 +141,42 @@ def test_subject_masks_drop_false_foreground_and_the_other_person():
     # an unusable camera stays None, an empty subject leaves the masks as they are
     assert subject_masks([cam], [None], full, subj) == [None]
     assert subject_masks([cam], [mask], full, _vox(np.zeros((0, 3), int)))[0] is mask
+
+
+def test_big_component_touching_far_from_the_axis_is_not_a_fragment():
+    # another person's shoulders, carved off her body, touching the subject's arm tip
+    subject = np.concatenate([_person(0.0, 0.0), _box((0.15, -0.05, 1.3), (0.8, 0.05, 1.4))])  # arm out
+    shoulders = _box((0.84, -0.15, 1.1), (1.2, 0.15, 1.5))   # 0.02 m^3, 4 cm from the arm tip
+    hand = _box((0.84, -0.04, 1.32), (0.9, 0.04, 1.38))       # a small piece, as close
+    sel = select_subject(_vox(subject, shoulders), centre_xy=(0.0, 0.0))
+    assert sel.voxels.count == len(np.unique(subject, axis=0))
+    sel2 = select_subject(_vox(subject, hand), centre_xy=(0.0, 0.0))
+    assert sel2.voxels.count == len(np.unique(np.concatenate([subject, hand]), axis=0))
+
+
+def test_two_people_joined_by_a_bridge_are_split():
+    a, b = _person(0.0, 0.0), _person(0.9, 0.0)
+    bridge = _box((0.15, -0.03, 1.2), (0.75, 0.03, 1.26))      # phantom voxels between them
+    sel = select_subject(_vox(a, b, bridge), centre_xy=(0.0, 0.0))
+    assert sel.touching and sel.n_people == 2 and "split" in sel.reason
+    x = sel.voxels.centres[:, 0]
+    assert np.all(x < 0.5)                       # none of the other person's voxels
+    assert np.isin(_keys(a), _keys(sel.voxels.indices)).all()   # all of the subject's
+    # continuity: the previous frame's subject was the right-hand one
+    sel = select_subject(_vox(a, b, bridge), _vox(_person(0.92, 0.0)), centre_xy=(0.0, 0.0))
+    assert np.all(sel.voxels.centres[:, 0] > 0.4)
+
+
+def test_one_person_with_arms_out_is_not_split():
+    body = _person(0.0, 0.0)
+    arms = _box((-0.85, -0.04, 1.35), (0.85, 0.04, 1.43))      # a 1.7 m span
+    legs = np.concatenate([_box((-0.35, -0.08, 0.02), (-0.2, 0.08, 0.8)),
+                           _box((0.2, -0.08, 0.02), (0.35, 0.08, 0.8))])   # legs apart
+    sel = select_subject(_vox(body, arms, legs), centre_xy=(0.0, 0.0))
+    assert not sel.touching and "split" not in sel.reason
+    assert sel.voxels.count == len(np.unique(np.concatenate([body, arms, legs]), axis=0))
+
+
+def _keys(ijk):
+    ijk = np.asarray(ijk, np.int64)
+    return (ijk[:, 0] * SHAPE[1] + ijk[:, 1]) * SHAPE[2] + ijk[:, 2]
