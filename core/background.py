@@ -28,8 +28,9 @@ his torso, and a second person who lingers is kept too.  What this module does:
    silhouettes whenever he stands there.  A ghost's colours are those of a moving body,
    so its cluster is wide at its rim (sigma at the cap); the rim, closed and with the
    holes it encloses filled, is the ghost.  Its background is filled from the
-   surroundings (``cv2.inpaint``) and its sigma raised: a guess, but one that differs
-   from skin and dark cloth where the ghost was the subject.
+   surroundings (``cv2.inpaint``), and that guess then picks, per pixel, the tight
+   cluster of a few frames nearest it: the background where it was seen for a moment
+   (where none is near, the guess stays, with a raised sigma).
 5. **Optionally** (``iterations`` > 0, off by default) the geometry refines it: masks
    against the estimate, a tolerant visual hull (``k_missing = 1``), the hull projected
    into every camera plus the camera's own mask (dilated, closed) mark per frame where a
@@ -123,8 +124,9 @@ class BackgroundEstimate:
 # pieces
 
 
-def repair_ghosts(mean: np.ndarray, sigma: np.ndarray, typical, *, ratio: float = 2.5,
-                  close_px: int = 15, grow_px: int = 4, max_hole_fraction: float = 0.05):
+def repair_ghosts(mean: np.ndarray, sigma: np.ndarray, typical, *, stack=None, ratio: float = 2.5,
+                  close_px: int = 15, grow_px: int = 4, max_hole_fraction: float = 0.05,
+                  min_frames: int = 4, max_distance: float = 30.0):
     """Find and fill the subject's ghost in a plate-free background estimate.
 
     Parameters
@@ -143,11 +145,20 @@ def repair_ghosts(mean: np.ndarray, sigma: np.ndarray, typical, *, ratio: float 
     max_hole_fraction : float
         Regions the rim encloses are filled in up to this fraction of the image (a body,
         not a wall).
+    stack : (N, H, W[, C]) uint8 array, optional
+        The frames the estimate came from.  With them, the fill is only a prior: at each
+        ghost pixel the tight cluster of ``min_frames`` frames (luminance spread within
+        ``ratio`` typical sigmas) nearest the fill is taken when it lies within
+        ``max_distance`` grey levels of it (in every channel): the background where it
+        was seen for a moment, which the surroundings resemble and the subject need not.
+    min_frames : int
+    max_distance : float
 
     Returns
     -------
-    mean, sigma : new arrays, the ghost filled from its surroundings (Telea inpainting)
-        and its sigma raised to ``ratio`` times the typical one (the fill is a guess);
+    mean, sigma : new arrays, the ghost filled (from the frames where the background
+        was seen, else from its surroundings by Telea inpainting, with its sigma raised
+        to ``ratio`` times the typical one: a guess);
     ghost : (H, W) bool array
     """
     s = sigma.max(axis=2) if sigma.ndim == 3 else sigma
@@ -170,7 +181,41 @@ def repair_ghosts(mean: np.ndarray, sigma: np.ndarray, typical, *, ratio: float 
     mean = _inpaint(mean, ghost)
     sigma = sigma.copy()
     sigma[ghost] = np.maximum(sigma[ghost], np.float32(ratio) * np.asarray(typical, np.float32))
+    if stack is not None and np.asarray(stack).shape[0] >= min_frames:
+        ys, xs = np.nonzero(ghost)
+        seen, value = _nearest_tight_cluster(np.asarray(stack)[:, ys, xs], mean[ys, xs],
+                                             min_frames, ratio * typ, max_distance)
+        mean[ys[seen], xs[seen]] = value[seen]
+        sigma[ys[seen], xs[seen]] = np.float32(1.5) * np.asarray(typical, np.float32)
     return mean, sigma, ghost
+
+
+def _nearest_tight_cluster(samples: np.ndarray, prior: np.ndarray, k: int, max_width: float,
+                           max_distance: float):
+    """Per pixel, among the windows of ``k`` consecutive samples in luminance order whose
+    luminance spread is at most ``max_width``, the one whose mean colour is nearest
+    ``prior`` (Chebyshev distance over the channels).
+
+    samples : (N, P[, C]) uint8; prior : (P[, C]) float.  Returns (found (P,) bool: a
+    window within ``max_distance``, value (P[, C]) float32: its mean colour)."""
+    S = samples.astype(np.float32)
+    if S.ndim == 2:
+        S, prior = S[..., None], np.asarray(prior, np.float32)[..., None]
+    lum = S.mean(axis=-1) if S.shape[-1] != 3 else S @ np.array([0.114, 0.587, 0.299], np.float32)
+    n = S.shape[0]
+    order = np.argsort(lum, axis=0)
+    srt = np.take_along_axis(lum, order, axis=0)
+    width = srt[k - 1:] - srt[:n - k + 1]                               # (W, P)
+    Sc = np.take_along_axis(S, order[..., None].repeat(S.shape[-1], -1), axis=0)
+    cs = np.concatenate([np.zeros((1,) + Sc.shape[1:], np.float32), np.cumsum(Sc, axis=0)])
+    means = (cs[k:] - cs[:n - k + 1]) / np.float32(k)                   # (W, P, C)
+    d = np.abs(means - np.asarray(prior, np.float32)[None]).max(axis=-1)
+    d = np.where(width <= max_width, d, np.inf)
+    j = np.argmin(d, axis=0)
+    cols = np.arange(d.shape[1])
+    found = d[j, cols] <= max_distance
+    value = means[j, cols]
+    return found, (value if samples.ndim == 3 else value[..., 0])
 
 
 def _grey(img: np.ndarray) -> np.ndarray:
@@ -523,7 +568,7 @@ def estimate_background(takes: Sequence[Mapping[str, np.ndarray]], rig, *, volum
         typ = np.maximum(typ, config.noise_floor)
         sig[c] = np.clip(sp, 0.5 * typ, 3.0 * typ).astype(np.float32)
         if ghosts and initial == "mode":
-            meds[c], sig[c], g = repair_ghosts(meds[c], sig[c], typ)
+            meds[c], sig[c], g = repair_ghosts(meds[c], sig[c], typ, stack=pooled[c])
             plain[c] = meds[c]
             ghost_frac[c] = float(g.mean())
     del spreads

@@ -367,7 +367,8 @@ def hull_mask(camera, voxels: Voxels) -> np.ndarray:
     return out.astype(bool)
 
 
-def subject_masks(rig, masks, hull: Voxels, subject: Voxels, *, margin_px: int = 3) -> list:
+def subject_masks(rig, masks, hull: Voxels, subject: Voxels, *, margin_px: int = 3,
+                  reach_frac: float = 0.015) -> list:
     """The silhouettes cut to the subject: what the tracker should explain.
 
     In each camera (masks at the cameras' sizes, bool (H, W)):
@@ -377,7 +378,11 @@ def subject_masks(rig, masks, hull: Voxels, subject: Voxels, *, margin_px: int =
       carving removed: mats, window frames, another camera's shadow);
     * the pixels where the rest of the hull (``hull`` minus ``subject``: another person,
       stray blobs) projects, and the subject does not, are cleared (a second person
-      overlapping the subject in the image stays out of the subject's silhouette).
+      overlapping the subject in the image stays out of the subject's silhouette);
+    * what is left is cut to within ``reach_frac`` of the image height of the subject's
+      projected hull (0: no cut): a floor shadow or a mat joined to a foot, a doorframe
+      joined to a shoulder are one component with the subject, but no other camera
+      saw them there.
 
     A mask of ``None`` (an unusable camera) stays None; with an empty ``subject`` the
     masks are returned unchanged.
@@ -411,6 +416,10 @@ def subject_masks(rig, masks, hull: Voxels, subject: Voxels, *, margin_px: int =
         cut = keep[lab]
         if other is not None:
             cut &= ~(hull_mask(cam, other) & ~near)
+        reach = int(round(reach_frac * m.shape[0]))
+        if reach_frac > 0 and reach > margin_px:
+            ring = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * reach + 1,) * 2)
+            cut &= cv2.dilate(near.astype(np.uint8), ring) > 0
         out.append(cut)
     return out
 

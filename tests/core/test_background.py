@@ -215,6 +215,17 @@ def test_repair_ghosts_fills_a_subject_who_stood_still():
     assert np.median(err_after[r < 10]) < 0.2 * np.median(err_before[r < 10])
     assert np.array_equal(fixed[r > 40], mode[r > 40])
     assert np.all(sig2[ghost] >= 2.5 * typ.max() - 1e-3)      # the fill is a guess: wide sigma
+    # with the frames, where the background was seen for a moment (the limbs' reach) it
+    # is taken from those frames; the torso, never seen, keeps the fill
+    band = ghost & (r >= 21) & (r < 27)
+    assert band.sum() > 100
+    fixed3, sig3, ghost3 = repair_ghosts(mode, np.clip(sig, 0.5 * typ, 3 * typ).astype(np.float32), typ,
+                                         stack=stack)
+    assert np.array_equal(ghost3, ghost)
+    err3 = np.abs(fixed3 - bg).max(axis=2)
+    assert np.median(err3[band]) < 3.0 and np.median(err_after[band]) > np.median(err3[band])
+    assert np.all(sig3[band & (err3 < 3.0)] < 2.0 * typ.max())
+    assert np.median(err3[r < 10]) < 0.2 * np.median(err_before[r < 10])
     # a background without a ghost comes back unchanged
     clean = np.clip(np.rint(bg + rng.normal(0, 2.0, (n, h, w, 3))), 0, 255).astype(np.uint8)
     m2, s2 = modal_background(clean, fraction=0.3, with_sigma=True)

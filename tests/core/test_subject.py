@@ -138,6 +138,19 @@ def test_subject_masks_drop_false_foreground_and_the_other_person():
     joined[ms.nonzero()[0].max() - 5, :] = True    # a strip joining them in the image
     (cut2,) = subject_masks([cam], [joined], full, subj)
     assert (cut2 & mo).sum() == 0 and (cut2 & ms).sum() == ms.sum()
+    # a shadow joined to the subject's foot: one component, but beyond the reach of the
+    # projected hull it is cut (within the reach it stays: the hull can be a bit thin)
+    rows = ms.nonzero()[0]
+    foot_row, cols = rows.max(), ms[rows.max()].nonzero()[0]
+    shadow = np.zeros_like(ms)
+    shadow[foot_row - 2:foot_row + 40, cols.min():cols.max() + 60] = True
+    (cut3,) = subject_masks([cam], [ms | shadow], full, subj)
+    reach = int(round(0.015 * 300))
+    assert cut3[ms].all()
+    assert not cut3[foot_row + reach + 4:].any()
+    assert cut3[foot_row + 1:foot_row + reach - 1, cols.min()].all()
+    (cut4,) = subject_masks([cam], [ms | shadow], full, subj, reach_frac=0.0)
+    assert cut4[foot_row + 30, cols.min()]
     # an unusable camera stays None, an empty subject leaves the masks as they are
     assert subject_masks([cam], [None], full, subj) == [None]
     assert subject_masks([cam], [mask], full, _vox(np.zeros((0, 3), int)))[0] is mask
