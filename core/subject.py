@@ -19,10 +19,11 @@ paper tracks one subject; this module picks it out after carving:
   those within ``follow_m`` of the previous subject, and the frame is flagged: the tracker
   should lower its confidence or skip the correction step there.
 * **split**: a component wider than ``split_span_m`` may be two people joined by a bridge
-  of phantom voxels (4 cameras carve little between two people 0.8 m apart).  It is
-  eroded by ``split_erode_m``; when the eroded cores fall into groups whose centres are
-  more than ``split_gap_m`` apart horizontally (two upright bodies, not the torso and the
-  legs of one), each voxel goes to its nearest core's group and the subject is the group
+  (an arm reaching out, phantom voxels: 4 cameras carve little between two people 0.8 m
+  apart).  People stand, so their voxels stack into columns at least ``split_column_m``
+  tall; a bridge is a thin horizontal slab.  When the footprint of the tall columns
+  falls apart into regions more than ``split_gap_m`` apart, each of at least
+  ``split_area_m2``, each voxel goes to the nearest region, and the subject is the part
   that continues the previous subject (else the one nearest the anchor); the frame is
   flagged touching.
 
@@ -111,9 +112,9 @@ def _keys(ijk: np.ndarray, shape) -> np.ndarray:
 def select_subject(voxels: Voxels, previous=None, *, centre_xy=None,
                    min_person_m3: float = 0.02, min_person_height_m: float = 1.0,
                    attach_m: float = 0.12, touch_m: float = 0.06, merge_ratio: float = 1.6,
-                   follow_m: float = 0.15, reach_m: float = 0.5, split_span_m: float = 1.0,
-                   split_erode_m: float = 0.06, split_gap_m: float = 0.5,
-                   split_core_m3: float = 0.004, fragment_max_m3: float = 0.008) -> SubjectSelection:
+                   follow_m: float = 0.15, reach_m: float = 0.5, split_span_m: float = 1.2,
+                   split_column_m: float = 0.2, split_gap_m: float = 0.12,
+                   split_area_m2: float = 0.015, fragment_max_m3: float = 0.008) -> SubjectSelection:
     """The subject's part of one frame's hull (see the module docstring).
 
     Parameters
@@ -146,10 +147,11 @@ def select_subject(voxels: Voxels, previous=None, *, centre_xy=None,
         axis are its fragments (a hull whose trunk was carved away falls apart into head,
         arms and legs); without a person-sized component, the largest component this
         close to the anchor (previous subject, else ``centre_xy``) is the subject's core.
-    split_span_m, split_erode_m, split_gap_m, split_core_m3 : float
+    split_span_m, split_column_m, split_gap_m, split_area_m2 : float
         Splitting two joined people (see the module docstring): the horizontal extent
-        (metres) that triggers the test, the erosion radius, the horizontal distance
-        between two bodies' cores, and the smallest core volume (cubic metres).
+        (metres) that triggers the test, the height of a column of voxels that counts as
+        a standing body, the horizontal gap between two bodies' column footprints, and
+        the smallest footprint (square metres).
 
     Returns
     -------
@@ -218,7 +220,7 @@ def select_subject(voxels: Voxels, previous=None, *, centre_xy=None,
     sel = lab == s
     split = False
     if not merged:
-        parts = _split_people(voxels, sel, split_span_m, split_erode_m, split_gap_m, split_core_m3)
+        parts = _split_people(voxels, sel, split_span_m, split_column_m, split_gap_m, split_area_m2)
         if parts is not None:
             if previous is not None and previous.count:
                 pk = _keys(previous.indices, previous.grid_shape)
@@ -274,10 +276,15 @@ def select_subject(voxels: Voxels, previous=None, *, centre_xy=None,
                             float(gap), reason)
 
 
-def _split_people(voxels: Voxels, sel: np.ndarray, span_m: float, erode_m: float, gap_m: float,
-                  core_m3: float):
+def _split_people(voxels: Voxels, sel: np.ndarray, span_m: float, column_m: float, gap_m: float,
+                  area_m2: float):
     """Index arrays (into ``voxels``) of the people in the component ``sel``, or None when
-    it holds one (see :func:`select_subject`'s ``split_*`` parameters)."""
+    it holds one (see :func:`select_subject`'s ``split_*`` parameters).
+
+    People stand: their voxels stack into tall columns (a torso, hips over legs), while
+    an arm or a phantom bridge between two people is a thin horizontal slab.  The
+    footprint of the columns at least ``column_m`` tall falls apart into one region per
+    person; each voxel goes to the nearest region (horizontally)."""
     from scipy import ndimage
     from scipy.spatial import cKDTree
 
@@ -286,41 +293,28 @@ def _split_people(voxels: Voxels, sel: np.ndarray, span_m: float, erode_m: float
     lo, hi = ijk.min(axis=0), ijk.max(axis=0)
     if max(hi[0] - lo[0], hi[1] - lo[1]) * vs < span_m:
         return None
-    r = max(1, int(round(erode_m / vs)))
-    grid = np.zeros(tuple(hi - lo + 1 + 2 * r), bool)
-    loc = ijk - lo + r
-    grid[tuple(loc.T)] = True
-    ball = np.linalg.norm(np.mgrid[-r:r + 1, -r:r + 1, -r:r + 1], axis=0) <= r + 1e-9
-    core = ndimage.binary_erosion(grid, structure=ball)
-    lab, n = ndimage.label(core, structure=_STRUCT_26)
+    xy = ijk[:, :2] - lo[:2]
+    height = np.zeros(tuple(hi[:2] - lo[:2] + 1), np.int32)
+    np.add.at(height, (xy[:, 0], xy[:, 1]), 1)
+    tall = height * vs >= column_m
+    gap = max(0, int(round(gap_m / vs)))
+    # regions nearer than gap_m are one (a leg beside the torso, a hull with a crack)
+    joined = ndimage.binary_dilation(tall, iterations=gap // 2) if gap >= 2 else tall
+    lab, n = ndimage.label(joined, structure=np.ones((3, 3), bool))
+    lab = np.where(tall, lab, 0)
     if n < 2:
         return None
-    sizes = np.bincount(lab.ravel(), minlength=n + 1)
-    big = [k for k in range(1, n + 1) if sizes[k] * vs ** 3 >= core_m3]
+    area = np.bincount(lab.ravel(), minlength=n + 1) * vs * vs
+    big = [k for k in range(1, n + 1) if area[k] >= area_m2]
     if len(big) < 2:
         return None
-    # group cores whose horizontal centres are near: the torso and legs of one person
-    cents = np.array([np.argwhere(lab == k).mean(axis=0)[:2] * vs for k in big])
-    group = list(range(len(big)))
-    for a in range(len(big)):
-        for b in range(a + 1, len(big)):
-            if np.linalg.norm(cents[a] - cents[b]) <= gap_m:
-                ga, gb = group[a], group[b]
-                group = [ga if g == gb else g for g in group]
-    ids = sorted(set(group))
-    if len(ids) < 2:
-        return None
-    pts, owner = [], []
-    for k, g in zip(big, group):
-        p = np.argwhere(lab == k)
-        pts.append(p)
-        owner.append(np.full(len(p), ids.index(g)))
-    tree = cKDTree(np.concatenate(pts))
-    owner = np.concatenate(owner)
-    _, nearest = tree.query(loc, k=1)
+    cells = [np.argwhere(lab == k) for k in big]
+    tree = cKDTree(np.concatenate(cells))
+    owner = np.concatenate([np.full(len(c), i) for i, c in enumerate(cells)])
+    _, nearest = tree.query(xy, k=1)
     who = owner[nearest]
     idx = np.flatnonzero(sel)
-    return [idx[who == g] for g in range(len(ids))]
+    return [idx[who == g] for g in range(len(big))]
 
 
 # --------------------------------------------------------------------------- measures

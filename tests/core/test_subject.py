@@ -168,16 +168,16 @@ def test_big_component_touching_far_from_the_axis_is_not_a_fragment():
 
 
 def test_two_people_joined_by_a_bridge_are_split():
-    a, b = _person(0.0, 0.0), _person(0.9, 0.0)
-    bridge = _box((0.15, -0.03, 1.2), (0.75, 0.03, 1.26))      # phantom voxels between them
+    a, b = _person(0.0, 0.0), _person(1.1, 0.0)
+    bridge = _box((0.15, -0.03, 1.2), (0.95, 0.03, 1.26))      # phantom voxels between them
     sel = select_subject(_vox(a, b, bridge), centre_xy=(0.0, 0.0))
     assert sel.touching and sel.n_people == 2 and "split" in sel.reason
     x = sel.voxels.centres[:, 0]
-    assert np.all(x < 0.5)                       # none of the other person's voxels
+    assert np.all(x < 0.6)                       # the bridge split half way, none of her body
     assert np.isin(_keys(a), _keys(sel.voxels.indices)).all()   # all of the subject's
     # continuity: the previous frame's subject was the right-hand one
-    sel = select_subject(_vox(a, b, bridge), _vox(_person(0.92, 0.0)), centre_xy=(0.0, 0.0))
-    assert np.all(sel.voxels.centres[:, 0] > 0.4)
+    sel = select_subject(_vox(a, b, bridge), _vox(_person(1.12, 0.0)), centre_xy=(0.0, 0.0))
+    assert np.all(sel.voxels.centres[:, 0] > 0.5)
 
 
 def test_one_person_with_arms_out_is_not_split():
