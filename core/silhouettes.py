@@ -129,6 +129,13 @@ class SilhouetteConfig:
         Estimate and remove a global brightness gain per frame.  Default True.
     max_gain : float
         Gains outside ``[1 / max_gain, max_gain]`` are clipped and reported.  Default 1.5.
+    local_gain : {"auto", "on", "off"}
+        Also compensate a smooth illumination field per colour channel (daylight from a
+        window drifting over a take, white balance): the image is divided by the field
+        of per-cell modes of image / background before the tests.  "auto": only for a
+        background estimated from the take (no plates).  Default "auto".
+    local_gain_cells : int
+        Cells of that field along the image's longer side.  Default 8.
     open_px : int
         Side (odd) of a square opening of the final mask (removes hairs and specks; it
         also thins limbs, hence off by default); 0 or 1 turns it off.  Default 0.
@@ -165,6 +172,8 @@ class SilhouetteConfig:
     texture_floor: float = 0.012
     compensate_gain: bool = True
     max_gain: float = 1.5
+    local_gain: str = "auto"
+    local_gain_cells: int = 8
     open_px: int = 0
     close_px: int = 3
     max_hole_fraction: float = 0.02
@@ -183,6 +192,10 @@ class SilhouetteConfig:
                 if not isinstance(v, (bool, np.bool_)):
                     bad(f.name, "expected true or false")
                 object.__setattr__(self, f.name, bool(v))
+                continue
+            if f.type in ("str", str):
+                if not isinstance(v, str):
+                    bad(f.name, "expected a string")
                 continue
             if isinstance(v, (bool, np.bool_)) or not isinstance(
                     v, (int, float, np.integer, np.floating)):
@@ -215,6 +228,10 @@ class SilhouetteConfig:
             bad("chroma_tolerance", "expected a small fraction, e.g. 0.01")
         if self.max_gain < 1:
             bad("max_gain", "expected a ratio >= 1, e.g. 1.5")
+        if self.local_gain not in ("auto", "on", "off"):
+            bad("local_gain", 'expected "auto", "on" or "off"')
+        if self.local_gain_cells < 2:
+            bad("local_gain_cells", "expected at least 2 cells")
         for name in ("max_hole_fraction", "min_component_fraction",
                      "min_foreground_fraction", "max_foreground_fraction"):
             if getattr(self, name) > 1:
@@ -365,6 +382,73 @@ def _estimate_gain(model: "BackgroundModel", img: np.ndarray) -> float:
     else:
         lum = img.reshape(-1)[idx].astype(np.float32)
     return _ratio_mode(lum * t["gain_inv_lum"])
+
+
+def illumination_field(model: "BackgroundModel", image, *, cells: int = 8, max_gain: float = 1.5,
+                       step_px: int = 6, min_share: float = 0.15):
+    """Smooth illumination change of ``image`` against ``model``: (H, W, C) float32 gains
+    per pixel and channel (image ~ gain * background), or None when it is flat (within
+    1 % of a single gain everywhere).
+
+    The image is cut into about ``cells`` cells along its longer side; in each, the mode
+    of image / background per channel on a sparse grid (every ``step_px``) of well-exposed
+    pixels, where at least ``min_share`` of them agree (a person covering part of a cell
+    shows scattered ratios; the background one tight ratio).  Cells without such a mode
+    take the median of the others; a 3 x 3 median over the cells, clipping to
+    ``[1 / max_gain, max_gain]`` and bilinear interpolation make the field.
+    """
+    img = _check_image(model, image)
+    mean = model.mean
+    colour = mean.ndim == 3
+    h, w = img.shape[:2]
+    im = img.astype(np.float32)
+    if not colour:
+        im, mean = im[..., None], mean[..., None]
+    ys = np.arange(step_px // 2, h, step_px)
+    xs = np.arange(step_px // 2, w, step_px)
+    a = im[np.ix_(ys, xs)]
+    b = mean[np.ix_(ys, xs)]
+    ok = (b > 25.0) & (b < 235.0) & (a > 5.0) & (a < 250.0)
+    side = max(h, w) / float(cells)
+    ny, nx = max(1, int(round(h / side))), max(1, int(round(w / side)))
+    cy = np.minimum((ys * ny) // h, ny - 1)
+    cx = np.minimum((xs * nx) // w, nx - 1)
+    C = im.shape[2]
+    grid = np.full((ny, nx, C), np.nan, np.float32)
+    lr = np.log(np.where(ok, a, 1.0) / np.where(ok, b, 1.0))
+    for iy in range(ny):
+        rows = cy == iy
+        for ix in range(nx):
+            cols = cx == ix
+            for c in range(C):
+                v = lr[np.ix_(rows, cols)][..., c][ok[np.ix_(rows, cols)][..., c]]
+                if v.size < 30:
+                    continue
+                bins = np.clip(((v + 0.7) * 100.0).astype(np.int64), 0, 139)
+                hist = np.convolve(np.bincount(bins, minlength=140).astype(np.float64),
+                                   np.ones(3), mode="same")
+                k = int(np.argmax(hist))
+                if hist[k] < min_share * v.size:
+                    continue
+                near = v[np.abs(v - ((k + 0.5) * 0.01 - 0.7)) < 0.03]
+                grid[iy, ix, c] = float(np.median(near)) if near.size else (k + 0.5) * 0.01 - 0.7
+    for c in range(C):
+        g = grid[..., c]
+        good = np.isfinite(g)
+        if not good.any():
+            return None
+        g[~good] = np.median(g[good])
+        if ny >= 3 and nx >= 3:
+            pad = np.pad(g, 1, mode="edge")
+            win = np.stack([pad[dy:dy + ny, dx:dx + nx] for dy in range(3) for dx in range(3)])
+            g = np.median(win, axis=0)
+        grid[..., c] = g
+    lim = float(np.log(max_gain))
+    grid = np.exp(np.clip(grid, -lim, lim)).astype(np.float32)
+    if float(grid.max() - grid.min()) < 0.02 and abs(float(grid.mean()) - 1.0) < 0.01:
+        return None
+    field = cv2.resize(grid, (w, h), interpolation=cv2.INTER_LINEAR)
+    return field.reshape(h, w, C)
 
 
 # --------------------------------------------------------------------------------------
@@ -773,6 +857,11 @@ def _segment(model: BackgroundModel, image, config: SilhouetteConfig | None
     t = model._t
     colour = t["colour"]
     h, w = img.shape[:2]
+    if cfg.local_gain == "on" or (cfg.local_gain == "auto" and model.estimated):
+        field = illumination_field(model, img, cells=cfg.local_gain_cells, max_gain=cfg.max_gain)
+        if field is not None:
+            img = cv2.divide(img, field, dtype=cv2.CV_8U) if colour else \
+                np.clip(np.rint(img / field[..., 0]), 0, 255).astype(np.uint8)
 
     raw_gain = _estimate_gain(model, img) if cfg.compensate_gain else 1.0
     gain = float(np.clip(raw_gain, 1.0 / cfg.max_gain, cfg.max_gain))
@@ -1060,7 +1149,7 @@ def _diagnose(model: BackgroundModel, mask: np.ndarray, gain: float, raw_gain: f
         warn.append(f"mask (almost) empty: {frac:.2%} of the image")
     elif frac > cfg.max_foreground_fraction:
         warn.append(f"mask covers {frac:.0%} of the image (lighting change or moved camera?)")
-    if abs(raw_gain - gain) > 1e-6:
+    if not 1.0 / cfg.max_gain <= raw_gain <= cfg.max_gain:
         warn.append(f"brightness gain {raw_gain:.2f} beyond max_gain {cfg.max_gain:g}")
     return CameraSilhouette(model.camera, mask, frac, gain, model.estimated, "; ".join(warn))
 

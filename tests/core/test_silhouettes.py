@@ -17,7 +17,7 @@ from benchmarks.bench_silhouettes import synthetic_scene
 from mocap.core.errors import ConfigError, MocapError
 from mocap.core.silhouettes import (
     BackgroundModel, SilhouetteConfig, SilhouetteError, estimate_gain, estimate_noise_sigma,
-    mask_iou, segment, segment_frames)
+    illumination_field, mask_iou, segment, segment_frames)
 
 
 @pytest.fixture(scope="module")
@@ -264,3 +264,35 @@ def test_dark_garment_before_its_hue_is_foreground_outside_the_shadow_region():
     assert mask_iou(segment(nowhere, frame), truth) > 0.95
     with pytest.raises(SilhouetteError, match="shadow region"):
         replace(everywhere, shadow_region=np.zeros((10, 10), bool))
+
+
+def test_illumination_field_follows_drifting_daylight():
+    """Daylight from one side drifts (+15 % in red on the left, -10 % in blue at the
+    top) while a person stands in the frame: the field recovers the drift away from the
+    person, segmentation with it finds the person and not the walls, and a frame lit as
+    the background gives no field."""
+    s = synthetic_scene(31, n_frames=3)
+    model = BackgroundModel.from_plates(s.plates, camera="c")
+    model = replace(model, estimated=True)           # as estimated from a take
+    h, w = model.mean.shape[:2]
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    true = np.ones((h, w, 3), np.float32)
+    true[..., 2] = 1.0 + 0.15 * (1 - xx / w)          # BGR: red stronger on the left
+    true[..., 0] = 1.0 - 0.10 * (1 - yy / h)          # blue weaker at the top
+    frame, fg = s.frames[0], s.foreground[0]
+    lit = np.where(fg[..., None], frame, np.clip(frame * true, 0, 255)).astype(np.uint8)
+    field = illumination_field(model, lit)
+    assert field is not None and field.shape == (h, w, 3)
+    inner = np.zeros((h, w), bool)
+    inner[h // 8:-h // 8, w // 8:-w // 8] = True
+    assert np.median(np.abs(field - true)[inner & ~fg]) < 0.02
+    assert np.percentile(np.abs(field - true)[inner & ~fg], 95) < 0.05
+    auto = segment(model, lit)
+    off = segment(model, lit, replace(model.config, local_gain="off"))
+    assert mask_iou(auto, fg) > 0.9 > mask_iou(off, fg)
+    # plates: "auto" leaves them alone; "on" applies it to them too
+    plate_model = BackgroundModel.from_plates(s.plates, camera="c")
+    assert np.array_equal(segment(plate_model, lit), off)
+    assert mask_iou(segment(plate_model, lit, replace(model.config, local_gain="on")), fg) > 0.9
+    flat = illumination_field(model, s.frames[0])
+    assert flat is None or np.abs(flat - 1.0).max() < 0.03
