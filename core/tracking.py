@@ -132,6 +132,13 @@ class TrackingConfig:
     search_iterations: int = 25
     #: frames between two such searches while the track stays lost
     search_every: int = 10
+    #: in a frame below min_confidence, try each upper arm and thigh turned by this many
+    #: degrees (forwards, backwards, out, in), refined, and keep what explains the
+    #: silhouettes better (a limb the local correction cannot reach: an arm raised fast);
+    #: 0 = off
+    limb_search_deg: float = 0.0
+    #: Gauss-Newton iterations per such limb candidate
+    limb_search_iterations: int = 2
     #: a camera's mask with fewer foreground pixels than this is unusable this frame
     min_mask_pixels: int = 150
     #: a pose below min_confidence but with at least this confidence is "uncertain"
@@ -519,6 +526,10 @@ class Tracker:
         conf = _confidence(mm, masks, self.projector, PosedModel.of(self.model, pose), self.samples)
         t6 = time.perf_counter()
         sec["render"] = t6 - t5
+        if conf < cfg.min_confidence and cfg.limb_search_deg > 0 and terms:
+            pose, conf, reg, mm = self._limb_search(pose, conf, reg, mm, terms, masks, frame)
+            sec["limb_search"] = time.perf_counter() - t6
+            t6 = time.perf_counter()
         status = "tracked"
         if conf < cfg.min_confidence:
             status = "uncertain" if conf >= cfg.min_pose_confidence else "failed"
@@ -543,6 +554,33 @@ class Tracker:
         self._gray, self._smooth, self._reg = gray, smooth, reg
         sec["total"] = time.perf_counter() - t0
         return StepResult(frame, pose, self.model.joints(pose), conf, status, pred, sec)
+
+    #: segments whose turn moves a whole limb: upper arms and thighs
+    _LIMB_ROOTS = tuple(SEGMENTS.index(n) for n in ("r_upper_arm", "l_upper_arm", "r_thigh", "l_thigh"))
+
+    def _limb_search(self, pose, conf, reg, mm, terms, masks, frame):
+        """Each limb turned about its two axes across the limb (local x and y) by
+        +-``limb_search_deg``, refined with the correction's terms (prior at the
+        candidate itself), kept when the confidence rises."""
+        cfg = self.config
+        ang = np.deg2rad(cfg.limb_search_deg)
+        turns = [Rotation.from_rotvec(v) for v in
+                 (np.array([ang, 0, 0]), np.array([-ang, 0, 0]), np.array([0, ang, 0]), np.array([0, -ang, 0]))]
+        for seg in self._LIMB_ROOTS:
+            best = None
+            base = Rotation.from_rotvec(np.array(pose.rotations[seg], float))
+            for turn in turns:
+                rot = np.array(pose.rotations, float, copy=True)
+                rot[seg] = (base * turn).as_rotvec()
+                cand = Pose(np.asarray(pose.root_translation, float), rot)
+                cand = _solve(self.model, cand, terms, cand, cfg, cfg.limb_search_iterations)
+                r2, m2 = register_pixels(self.model, self.rig, cand, cfg, seed=frame)
+                c2 = _confidence(m2, masks, self.projector, PosedModel.of(self.model, cand), self.samples)
+                if c2 > conf + 0.005 and (best is None or c2 > best[1]):
+                    best = (cand, c2, r2, m2)
+            if best is not None:
+                pose, conf, reg, mm = best
+        return pose, conf, reg, mm
 
     def _reinitialise(self, pose, images, masks, bottom_up, frame):
         try:

@@ -190,3 +190,29 @@ def test_progress_callback_gets_fractions_and_messages(take):
           progress=lambda f, msg="": seen.append((f, msg)))
     assert [round(f, 3) for f, _ in seen] == [0.333, 0.667, 1.0]
     assert all("confidence" in m and "frames/s" in m for _, m in seen)
+
+
+def test_limb_search_brings_back_an_arm_the_correction_cannot_reach(take):
+    """The previous pose has the right upper arm turned 45 degrees off; the local
+    correction leaves it there, the limb search (candidates 35 degrees apart) brings it
+    back to the silhouettes."""
+    from mocap.core.body_model import JOINTS, SEGMENTS
+    from mocap.core.tracking import Tracker
+
+    f = 6
+    seg = SEGMENTS.index("r_upper_arm")
+    good = take.poses[f - 1]
+    rot = np.array(good.rotations, float, copy=True)
+    rot[seg] = (Rotation.from_rotvec(rot[seg]) * Rotation.from_rotvec([np.deg2rad(45), 0, 0])).as_rotvec()
+    off = Pose(np.asarray(good.root_translation, float), rot)
+    arm = [JOINTS.index("r_elbow"), JOINTS.index("r_wrist")]
+    errs = {}
+    for deg in (0.0, 35.0):
+        cfg = replace(CFG, limb_search_deg=deg, min_confidence=0.99, reinitialise=False)
+        tr = Tracker(take.model, take.prep.rig, cfg)
+        tr.start(off, take.frames[f - 1][0], frame=f - 1)
+        st = tr.step(take.frames[f][0], take.frames[f][1], frame=f)
+        errs[deg] = (np.linalg.norm(st.joints[arm] - take.joints[f][arm], axis=1).max() * 1000, st.confidence)
+    assert errs[0.0][0] > 80                      # the correction alone leaves the arm off
+    assert errs[35.0][0] < 0.5 * errs[0.0][0]     # the search brings it back
+    assert errs[35.0][1] > errs[0.0][1]
