@@ -36,7 +36,26 @@ The voxel-model fitting error is a fast radial residual: each registered voxel i
 into its segment's frame, and its distance from the segment's axis is compared with the
 super-quadric's profile at the voxel's height along the segment (in the direction of the
 voxel).  :func:`radial_residuals` computes it vectorised; the exact surface distance
-(:meth:`BodyModel.surface_distance`) is its reference in the tests.
+(:meth:`BodyModel.surface_distance`) is its reference in the tests.  Voxels within
+``joint_zone`` limb radii of a limb joint are left out (the two segments' voxels mix
+there, and the hull fills the crook of a bend), and the joint locations stay within
+``voxel_joint_max_move_m`` of the skeleton model's.
+
+**The hull loss** (voxels from silhouettes, :func:`acquire_prepared`).  A visual hull is
+a superset of the body: its surface is the body's only where some camera's silhouette
+edge bounds it, and only in the direction across the limb's image, n_c = axis x (voxel -
+camera centre).  A limb along the cameras' line of sight or seen against the trunk keeps
+phantom volume (a ring of cameras at an outstretched arm's height bounds it up and down
+but hardly front to back).  So a voxel counts as the body's surface ("tight",
+:func:`_tight`) where it lies on the edge of a camera's silhouette
+(:func:`silhouette_edges`) and its direction from its segment's axis is within
+``tight_deg`` of that camera's n_c; the residuals of voxels outside the model go through
+a Cauchy loss (scale ``robust_voxels``: the phantom volume is a heavy tail) and, where
+not tight, are weighted ``outside_weight``: the hull is then mostly an upper bound there.
+Voxels inside the model keep the plain residual (the model must not leave the hull).  A
+weak pull (``aspect_weight``) towards the average body's cross-section shape decides
+the directions that no silhouette bounds, and the boundary voxels' depth under the
+surface is half a voxel less the carving's silhouette growth (``tolerance_px`` pixels).
 """
 from __future__ import annotations
 
@@ -54,7 +73,7 @@ from .errors import ConfigError, MocapError
 __all__ = ["AcquisitionConfig", "AcquisitionError", "Acquisition", "fit_pose_to_joints",
            "select_key_frames", "acquire", "acquire_prepared", "acquire_take", "radial_residuals",
            "stature_from_limbs", "fit_skeleton_model", "fit_voxel_model", "progress_total",
-           "fallback_acquisition", "stature_from_hull_heights"]
+           "fallback_acquisition", "stature_from_hull_heights", "silhouette_edges"]
 
 
 class AcquisitionError(MocapError):
@@ -400,6 +419,27 @@ class AcquisitionConfig:
     #: also refine the joint locations in the voxel-model fit (the bottom-up skeleton's
     #: joints can be biased; the voxels of bent limbs say where the joints are)
     voxel_joints: bool = True
+    #: voxel-model fit: the voxels within this many radii of an elbow, knee, wrist,
+    #: ankle, shoulder or hip (where two segments' voxels mix) are not fitted
+    joint_zone: float = 1.0
+    #: voxel-model fit: each joint location moves at most this far from the skeleton
+    #: model's, metres (a straight limb's joint is seen only through its pinch; 0: no limit)
+    voxel_joint_max_move_m: float = 0.02
+    #: acquire_prepared: fit the voxel model with the hull loss (the visual hull is a
+    #: superset of the body: it bounds the body only where a silhouette edge does)
+    hull_loss: bool = True
+    #: hull loss: weight of residuals outside the model of voxels where no silhouette
+    #: edge bounds the body in the voxel's direction
+    outside_weight: float = 0.1
+    #: hull loss: a voxel is on the body's surface where a camera's silhouette edge bounds
+    #: the body within this angle of the voxel's direction from its segment's axis
+    tight_deg: float = 20.0
+    #: hull loss: scale of the Cauchy loss on residuals outside the model, voxels (the
+    #: hull's phantom volume is a heavy tail of voxels far outside the body)
+    robust_voxels: float = 0.5
+    #: hull loss: pull (metres of residual per unit of log(y0 / x0)) towards the average
+    #: body's cross-section shape, for directions no silhouette bounds
+    aspect_weight: float = 0.003
     #: acquire_take: run bottom-up on every n-th frame of the take
     frame_stride: int = 2
     #: acquire_take: examine at most this many frames (0 = all)
@@ -429,6 +469,13 @@ class AcquisitionConfig:
             raise ConfigError(f"[acquisition] frame_stride must be >= 1, got {self.frame_stride}")
         if self.tolerance_m < 0:
             raise ConfigError(f"[acquisition] tolerance_m must be >= 0, got {self.tolerance_m}")
+        for name in ("joint_zone", "voxel_joint_max_move_m", "robust_voxels", "aspect_weight"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"[acquisition] {name} must be >= 0, got {getattr(self, name)}")
+        if not 0 <= self.outside_weight <= 1:
+            raise ConfigError(f"[acquisition] outside_weight must be in [0, 1], got {self.outside_weight}")
+        if not 0 < self.tight_deg <= 90:
+            raise ConfigError(f"[acquisition] tight_deg must be in (0, 90] degrees, got {self.tight_deg}")
 
 
 def _finite_or_none(x):
@@ -888,16 +935,96 @@ class _FrameVox:
     P: np.ndarray          # (N, 3) boundary voxel centres, metres
     chain: np.ndarray      # (N,) chain labels
     seg: np.ndarray        # (N,) segment per voxel (current assignment)
+    edge: np.ndarray | None = None     # (N, C) bool: on camera c's silhouette edge
+    centres: np.ndarray | None = None  # (C, 3) camera centres, metres
+    wout: np.ndarray | None = None     # (N,) weight of the residual where outside the model
+    growth: float = 0.0                # metres the hull's silhouettes were grown by (mean)
 
 
-def _frame_vox(result, max_points: int = 1500, seed: int = 0) -> _FrameVox:
+def _frame_vox(result, max_points: int = 1500, seed: int = 0, view=None) -> _FrameVox:
     """A key frame's registered boundary voxels (at most ``max_points``, an evenly drawn
-    subset: the residuals are means, and the fit's cost grows with the points)."""
+    subset: the residuals are means, and the fit's cost grows with the points); ``view``:
+    (edge (N0, C) bool over the frame's voxels, camera centres (C, 3)) or None."""
     vox = result.voxels
     b = np.flatnonzero(_boundary(vox) & (result.labels >= 0))
     if len(b) > max_points:
         b = np.sort(np.random.default_rng(seed).choice(b, max_points, replace=False))
-    return _FrameVox(vox.centres[b], np.asarray(result.labels)[b], np.zeros(len(b), dtype=np.int64))
+    fv = _FrameVox(vox.centres[b], np.asarray(result.labels)[b], np.zeros(len(b), dtype=np.int64))
+    if view is not None:
+        fv.centres = np.asarray(view[1], dtype=np.float64)
+        e = np.asarray(view[0])
+        fv.edge = (np.unpackbits(e[b], axis=1, count=len(fv.centres)).astype(bool)
+                   if e.dtype == np.uint8 else e[b].astype(bool))
+        fv.growth = float(view[2]) if len(view) > 2 else 0.0
+    return fv
+
+
+def silhouette_edges(centres: np.ndarray, voxel_size: float, rig, masks,
+                     skip=()) -> np.ndarray:
+    """(N, C) bool: whether each voxel projects onto the edge of camera c's silhouette.
+
+    A voxel is on the edge when its centre's image lies within the voxel's image size
+    (plus a pixel) of a background pixel of the mask.  Only there can a visual hull's
+    surface touch the body: elsewhere the hull's surface is made by other cameras, or is
+    volume that no camera carved (paper Section 3; the hull is a superset of the body).
+
+    Parameters
+    ----------
+    centres : (N, 3) array
+        Voxel centres, world metres.
+    voxel_size : float
+        Metres.
+    rig : sequence of Camera
+        At the masks' scale.
+    masks : sequence of (h, w) bool arrays
+        One per camera.
+    skip : collection of int or str
+        Cameras (index or name) whose masks are not used (degenerate this frame).
+    """
+    import cv2
+
+    P = np.asarray(centres, dtype=np.float64)
+    cams = list(rig)
+    out = np.zeros((len(P), len(cams)), dtype=bool)
+    for c, (cam, m) in enumerate(zip(cams, masks)):
+        if c in skip or cam.name in skip or m is None:
+            continue
+        m = np.asarray(m, dtype=bool)
+        dt = cv2.distanceTransform(m.astype(np.uint8), cv2.DIST_L2, 3)
+        uv = cam.project(P)
+        z = cam.depth(P)
+        h, w = m.shape
+        u = np.round(uv[:, 0]).astype(np.int64)
+        v = np.round(uv[:, 1]).astype(np.int64)
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h) & (z > 1e-6)
+        tol = float(cam.K[0, 0]) * voxel_size / np.maximum(z, 1e-6) + 1.0
+        d = np.full(len(P), np.inf)
+        d[ok] = dt[v[ok], u[ok]]
+        out[:, c] = d <= tol
+    return out
+
+
+def _tight(model: BodyModel, pose: Pose, fv: _FrameVox, cos_min: float) -> np.ndarray:
+    """(N,) bool: boundary voxels where a camera's silhouette edge bounds the body in the
+    voxel's direction from its segment's axis (the hull is tight there).
+
+    A camera's silhouette bounds a limb's cross-section only across the limb's image,
+    in the direction n_c = axis x (voxel - camera centre): a horizontal arm seen by a ring
+    of cameras at its height is bounded up and down but hardly front to back.  Where the
+    voxel's direction from the axis is within acos(cos_min) of n_c for a camera whose
+    silhouette edge the voxel lies on, the hull's surface is the body's."""
+    if fv.edge is None or fv.centres is None:
+        return np.ones(len(fv.P), dtype=bool)
+    T = model.forward_kinematics(pose)
+    a = T[fv.seg, :3, 2]
+    d = fv.P - T[fv.seg, :3, 3]
+    n = d - a * np.sum(d * a, axis=1, keepdims=True)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    v = fv.P[:, None, :] - fv.centres[None]
+    nc = np.cross(a[:, None, :], v)
+    nc /= np.maximum(np.linalg.norm(nc, axis=2, keepdims=True), 1e-12)
+    cos = np.abs(np.einsum("nk,nck->nc", n, nc))
+    return np.any(fv.edge & (cos >= cos_min), axis=1)
 
 
 def _local_points(T: np.ndarray, P: np.ndarray, seg: np.ndarray) -> np.ndarray:
@@ -907,21 +1034,69 @@ def _local_points(T: np.ndarray, P: np.ndarray, seg: np.ndarray) -> np.ndarray:
     return np.einsum("bnji,bnj->bni", R, P[None] - t)
 
 
-def _mid_mask(local: np.ndarray, z0: np.ndarray) -> np.ndarray:
-    u = local[..., 2] / z0
-    return (u > _MID[0]) & (u < _MID[1])
+def _fit_range(model: BodyModel, zone: float = 0.0) -> np.ndarray:
+    """(15, 2) heights (metres, along each segment's axis) between which its voxels are
+    fitted: the middle ``_MID`` of its length z0, less a joint zone of ``zone`` x the
+    larger radius (max(x0, y0)) of the two segments at each of the limbs' joints.
+
+    Around a joint the two segments' voxels mix: the segments overlap there, and the
+    visual hull fills the crook of a bent elbow or knee, so a voxel's nearest axis there
+    says little about which segment it belongs to, and the radial residual pushes the
+    joint along the limb (the pinched ends of the super-quadrics are fitted to voxels of
+    the other segment).  Trunk, neck, head, hands and feet keep the ``_MID`` fractions.
+    """
+    sh = model.shape_array
+    offs = model.offset_array
+    rng = np.stack([_MID[0] * sh[:, 2], _MID[1] * sh[:, 2]], axis=1)
+    if zone <= 0:
+        return rng
+    r = sh[:, :2].max(axis=1)
+    for name, _child in _LIMBS:
+        i = _S[name]
+        k = [c for c, q in enumerate(PARENTS) if q == i][0]
+        L = float(np.linalg.norm(offs[k]))
+        rng[i, 1] = min(rng[i, 1], L - zone * max(r[i], r[k]))
+        if name.endswith(("upper_arm", "thigh")):
+            rng[i, 0] = max(rng[i, 0], zone * r[i])        # where the limb leaves the trunk
+        else:
+            rng[i, 0] = max(rng[i, 0], zone * max(r[i], r[PARENTS[i]]))
+        if rng[i, 1] - rng[i, 0] < 0.3 * L:                # keep a usable middle
+            c = 0.5 * (rng[i, 0] + rng[i, 1])
+            rng[i] = (c - 0.15 * L, c + 0.15 * L)
+    return rng
+
+
+def _mid_mask(local: np.ndarray, seg: np.ndarray, rng: np.ndarray) -> np.ndarray:
+    """Points (..., 3) in their segments' frames inside their segments' fit range."""
+    z = local[..., 2]
+    return (z > rng[seg, 0]) & (z < rng[seg, 1])
+
+
+def _hull_loss(r: np.ndarray, wout: np.ndarray | None, robust_m: float) -> np.ndarray:
+    """Residuals of hull voxels (metres) for least squares: those outside the model
+    through a Cauchy loss of scale ``robust_m`` (0: none) and weighted ``wout``."""
+    if wout is None and robust_m <= 0:
+        return r
+    out = r
+    if robust_m > 0:
+        out = np.where(r > 0.0, robust_m * np.sqrt(np.log1p((np.maximum(r, 0.0) / robust_m) ** 2)), r)
+    if wout is not None:
+        out = np.where(r > 0.0, wout * out, out)
+    return out
 
 
 def _fit_pose_to_voxels(model: BodyModel, fv: _FrameVox, pose: Pose, offset_m: float,
                         joints_j3: np.ndarray | None = None, joint_weight: float = 0.1,
-                        hinge_weight: float = 0.05, iterations: int = 25) -> tuple[Pose, float]:
+                        hinge_weight: float = 0.05, iterations: int = 25,
+                        zone: float = 0.0, robust_m: float = 0.0) -> tuple[Pose, float]:
     """The pose minimising the voxel-model fitting error of one key frame (segment
     assignment fixed), with a weak pull towards the skeleton's joints."""
     sh = model.shape_array
     T0 = model.forward_kinematics(pose)[None]
     loc0 = _local_points(T0, fv.P, fv.seg)[0]
-    use = _mid_mask(loc0, sh[fv.seg, 2])
+    use = _mid_mask(loc0, fv.seg, _fit_range(model, zone))
     P, seg = fv.P[use], fv.seg[use]
+    wo = None if fv.wout is None else fv.wout[use]
     prm = sh[seg]
     n_vox = max(len(P), 1)
     vw = 1.0 / math.sqrt(n_vox)
@@ -937,7 +1112,8 @@ def _fit_pose_to_voxels(model: BodyModel, fv: _FrameVox, pose: Pose, offset_m: f
         tr, rot = X[:, :3], X[:, 3:].reshape(B, _N, 3)
         T = model.forward_kinematics_batch(tr, rot)
         loc = _local_points(T, P, seg)
-        r = radial_residuals(loc.reshape(-1, 3), np.tile(prm, (B, 1)), offset_m).reshape(B, -1) * vw
+        r = radial_residuals(loc.reshape(-1, 3), np.tile(prm, (B, 1)), offset_m).reshape(B, -1)
+        r = _hull_loss(r, None if wo is None else wo[None], robust_m) * vw
         parts = [r, hinge_weight * rot[:, _HINGES, 1:].reshape(B, -1) / math.sqrt(8.0),
                  0.01 * (X[:, 3:] - p0[None, 3:]) / math.sqrt(45.0)]
         if jw is not None:
@@ -974,7 +1150,9 @@ def _fk_offsets(rests: np.ndarray, offs: np.ndarray, tr: np.ndarray, rot: np.nda
 
 def _fit_offsets_to_voxels(model: BodyModel, frames: list[_FrameVox], poses: list[Pose],
                            offset_m: float, symmetric: bool, prior_m: float = 0.002,
-                           relax: float = 1.0, fit_shoulders: bool = False) -> BodyModel:
+                           relax: float = 1.0, fit_shoulders: bool = False,
+                           zone: float = 0.0, robust_m: float = 0.0,
+                           q_ref: np.ndarray | None = None, max_move_m: float = 0.0) -> BodyModel:
     """Joint locations (bone lengths, shoulder / hip / neck positions) that minimise the
     voxel-model error over all key frames, the poses fixed: where a bent limb's two
     segments lie in the voxels says where its joint is."""
@@ -988,12 +1166,15 @@ def _fit_offsets_to_voxels(model: BodyModel, frames: list[_FrameVox], poses: lis
     rot = np.stack([p.rotations for p in poses])
     # the points (segment middles at the current model) of all frames together
     T0 = model.forward_kinematics_batch(tr, rot)
-    Ps, Ss, Fs = [], [], []
+    rng = _fit_range(model, zone)
+    Ps, Ss, Fs, Ws = [], [], [], []
     for k, fv in enumerate(frames):
         loc = _local_points(T0[k:k + 1], fv.P, fv.seg)[0]
-        m = _mid_mask(loc, sh[fv.seg, 2])
+        m = _mid_mask(loc, fv.seg, rng)
         Ps.append(fv.P[m]); Ss.append(fv.seg[m]); Fs.append(np.full(int(m.sum()), k))
+        Ws.append(np.ones(int(m.sum())) if fv.wout is None else fv.wout[m])
     P, seg, fr = np.concatenate(Ps), np.concatenate(Ss), np.concatenate(Fs)
+    wo = np.concatenate(Ws)[None] if any(fv.wout is not None for fv in frames) else None
     if len(P) < 50:
         return model
     kid = np.array([[k for k, p in enumerate(PARENTS) if p == i][0] if
@@ -1019,34 +1200,46 @@ def _fit_offsets_to_voxels(model: BodyModel, frames: list[_FrameVox], poses: lis
         z0[:, 0] += offs[:, _S["neck"], 2] - off_cur[_S["neck"], 2]
         prm = np.repeat(sh[None, seg], B, axis=0)
         prm[:, :, 2] = z0[:, seg]
-        r = radial_residuals(loc.reshape(-1, 3), prm.reshape(-1, 5), offset_m).reshape(B, -1) * vw
+        r = radial_residuals(loc.reshape(-1, 3), prm.reshape(-1, 5), offset_m).reshape(B, -1)
+        r = _hull_loss(r, wo, robust_m) * vw
         return np.concatenate([r, pw[None] * (Q - q0[None])], axis=1)
 
     q, _ = _lm(fun, q0, iterations=15)
     q = q0 + relax * (q - q0)
+    if q_ref is not None and max_move_m > 0:
+        # stay within max_move_m of the skeleton stage's joint locations
+        q = np.clip(q, q_ref - max_move_m, q_ref + max_move_m)
     return _model_with_offsets(model, (c + M @ q).reshape(_N, 3))
 
 
-def _segment_locals(model, frames: list[_FrameVox], poses: list[Pose]):
-    """All key frames' boundary voxels in their segments' frames: (local (N,3), seg (N,))."""
-    L, S = [], []
+def _segment_locals(model, frames: list[_FrameVox], poses: list[Pose], weights: bool = False):
+    """All key frames' boundary voxels in their segments' frames: (local (N,3), seg (N,)),
+    with ``weights`` also their outside weights (N,) (``_FrameVox.wout``, default 1)."""
+    L, S, W = [], [], []
     for fv, pose in zip(frames, poses):
         T = model.forward_kinematics(pose)[None]
         L.append(_local_points(T, fv.P, fv.seg)[0])
         S.append(fv.seg)
+        W.append(np.ones(len(fv.P)) if fv.wout is None else fv.wout)
+    if weights:
+        return np.concatenate(L), np.concatenate(S), np.concatenate(W)
     return np.concatenate(L), np.concatenate(S)
 
 
 def _fit_shapes(model: BodyModel, frames, poses, offset_m: float, init: bool,
-                ref: np.ndarray | None = None) -> BodyModel:
+                ref: np.ndarray | None = None, outside_weight: float = 1.0,
+                zone: float = 0.0, aspect_weight: float = 0.0, robust_m: float = 0.0) -> BodyModel:
     """Super-quadric x0, y0 and taper s of every segment that minimise the voxel-model
     error over all key frames (poses fixed); the end segments' (head, hands, feet)
     lengths z0 from their voxels' extent.  With ``init``: the closed-form start (radii
-    from the mean squared coordinates over the segment's middle)."""
-    local, seg = _segment_locals(model, frames, poses)
+    from the mean squared coordinates over the segment's middle).  ``outside_weight``
+    scales the residuals of voxels outside the super-quadric (1: symmetric)."""
+    local, seg, wo = _segment_locals(model, frames, poses, weights=True)
     sh = model.shape_array
+    rng = _fit_range(model, zone)
     for i in range(_N):
         loc = local[seg == i]
+        woi = wo[seg == i]
         if len(loc) < 20:
             continue
         x0, y0, z0, d, s = sh[i]
@@ -1057,8 +1250,10 @@ def _fit_shapes(model: BodyModel, frames, poses, offset_m: float, init: bool,
             if zz.size > 10:
                 z_hi = float(np.percentile(zz, 99.0)) + offset_m
                 z0 = float(np.clip(z_hi, 0.6 * z0, 1.5 * z0))
-        m = (loc[:, 2] > _MID[0] * z0) & (loc[:, 2] < _MID[1] * z0)
+        lo, hi = (rng[i] if (kids or i == 0) else (_MID[0] * z0, _MID[1] * z0))
+        m = (loc[:, 2] > lo) & (loc[:, 2] < hi)
         q = loc[m]
+        wq = outside_weight * woi[m]
         if len(q) < 12:
             sh[i, 2] = z0
             continue
@@ -1077,10 +1272,16 @@ def _fit_shapes(model: BodyModel, frames, poses, offset_m: float, init: bool,
             out = []
             for x in X:
                 prm = np.array([x[0], x[1], z0c, dc, x[2]])
-                out.append(radial_residuals(q, prm, offset_m))
+                out.append(_hull_loss(radial_residuals(q, prm, offset_m), wq, robust_m))
             R = np.stack(out) / math.sqrt(len(q))
             pri = 0.002 * (X[:, 2:3] - s)       # a weak pull keeps the taper sensible
-            return np.concatenate([R, pri], axis=1)
+            parts = [R, pri]
+            if aspect_weight > 0 and ref is not None:
+                # a weak pull towards the average body's cross-section shape: decides a
+                # direction that no silhouette bounds (the hull only gives an upper bound)
+                parts.append(aspect_weight * (np.log(np.maximum(X[:, 1:2], 1e-4) / np.maximum(X[:, 0:1], 1e-4))
+                                              - math.log(ref[i, 1] / ref[i, 0])))
+            return np.concatenate(parts, axis=1)
 
         X0 = np.array([max(x0, 0.005), max(y0, 0.005), s])
         if kids or i == 0:
@@ -1102,39 +1303,64 @@ def _fit_shapes(model: BodyModel, frames, poses, offset_m: float, init: bool,
 
 
 def fit_voxel_model(model: BodyModel, results: Sequence, poses: list[Pose],
-                    config: AcquisitionConfig = AcquisitionConfig(), *, progress=None):
+                    config: AcquisitionConfig = AcquisitionConfig(), *, progress=None,
+                    views: Sequence | None = None):
     """Initial super-quadrics from the registered voxels, then the pose <-> shape loop
-    (paper Figure 10).  Returns (model, poses, rms residual metres, history, the model
-    of the initial super-quadric estimate)."""
+    (paper Figure 10).
+
+    ``views``: per result (edge (N0, C) bool, camera centres (C, 3), silhouette growth
+    metres) (:func:`silhouette_edges`; edge may be packed along the cameras with
+    ``np.packbits``), or None (voxels not from silhouettes, e.g. exact voxelisations:
+    plain least squares).  With views and ``config.hull_loss`` the loop
+    fits with the hull loss (module docstring): residuals of voxels outside the model
+    through a Cauchy loss, weighted ``config.outside_weight`` where no silhouette edge
+    bounds the body in the voxel's direction (:func:`_tight`).  The joint locations move
+    at most ``config.voxel_joint_max_move_m`` from the skeleton model's.
+
+    Returns (model, poses, rms residual metres, history, the model of the initial
+    super-quadric estimate)."""
     h = float(results[0].voxels.voxel_size)
     off = config.surface_offset_voxels * h
-    frames = [_frame_vox(r) for r in results]
+    frames = [_frame_vox(r, view=None if views is None else views[k]) for k, r in enumerate(results)]
     joints = [r.joints for r in results]
     for fv, pose in zip(frames, poses):
         fv.seg = _assign_segments(model, pose, fv.P, fv.chain)
     ref = model.shape_array           # the average body of the skeleton stage's stature
-    model = _fit_shapes(model, frames, poses, off, init=True, ref=ref)
+    zone = config.joint_zone
+    model = _fit_shapes(model, frames, poses, off, init=True, ref=ref, zone=zone)
     initial = model
     history = []
     rms_prev = math.inf
     rms = math.inf
+    # voxels from silhouettes: the hull loss (module docstring); the hull's silhouettes are
+    # grown by the carving's inside tolerance, so its boundary voxels' centres lie that
+    # much less inside the body than half a voxel
+    hull = config.hull_loss and views is not None
+    q_skel = _offset_map(model, config.symmetric)[1]
+    cos_min = math.cos(math.radians(config.tight_deg))
+    grow = float(np.mean([fv.growth for fv in frames])) if hull else 0.0
+    off_l, rob = (off - grow, config.robust_voxels * h) if hull else (off, 0.0)
     for it in range(max(config.shape_iterations, 1)):
         new_poses, errs = [], []
         for fv, pose, J in zip(frames, poses, joints):
             fv.seg = _assign_segments(model, pose, fv.P, fv.chain)
-            p, e = _fit_pose_to_voxels(model, fv, pose, off, J,
-                                       joint_weight=0.1 if it == 0 else 0.02)
+            if hull:
+                fv.wout = np.where(_tight(model, pose, fv, cos_min), 1.0, config.outside_weight)
+            p, e = _fit_pose_to_voxels(model, fv, pose, off_l, J,
+                                       joint_weight=0.1 if it == 0 else 0.02, zone=zone, robust_m=rob)
             new_poses.append(p)
             errs.append(e)
         poses = new_poses
         if config.voxel_joints:
-            model = _fit_offsets_to_voxels(model, frames, poses, off, config.symmetric, relax=1.5,
-                                           fit_shoulders=config.fit_shoulders)
-        model = _fit_shapes(model, frames, poses, off, init=False, ref=ref)
+            model = _fit_offsets_to_voxels(model, frames, poses, off_l, config.symmetric, relax=1.5,
+                                           fit_shoulders=config.fit_shoulders, zone=zone, robust_m=rob,
+                                           q_ref=q_skel, max_move_m=config.voxel_joint_max_move_m)
+        model = _fit_shapes(model, frames, poses, off_l, init=False, ref=ref, zone=zone, robust_m=rob,
+                            aspect_weight=config.aspect_weight if hull else 0.0)
         # residual of the final model over the segments' middles
         local, seg = _segment_locals(model, frames, poses)
         sh = model.shape_array
-        m = _mid_mask(local, sh[seg, 2])
+        m = _mid_mask(local, seg, _fit_range(model, zone))
         r = radial_residuals(local[m], sh[seg[m]], off)
         rms = float(np.sqrt(np.mean(r ** 2))) if r.size else 0.0
         history.append(rms)
@@ -1188,7 +1414,8 @@ def _too_few(n_ok: int, n_total: int, need: int, rejected: dict, where: str = ""
 
 
 def acquire(results: Sequence, config: AcquisitionConfig = AcquisitionConfig(), *,
-            progress=None, frame_numbers: Sequence[int] | None = None) -> Acquisition:
+            progress=None, frame_numbers: Sequence[int] | None = None,
+            views: Sequence | None = None) -> Acquisition:
     """Acquire the subject's body model from bottom-up results (paper Section 3, Figure 7).
 
     Parameters
@@ -1200,6 +1427,12 @@ def acquire(results: Sequence, config: AcquisitionConfig = AcquisitionConfig(), 
         :func:`progress_total`.
     frame_numbers : sequence of int, optional
         Take frame number of each result (default 0, 1, ...).
+    views : sequence, optional
+        Per result, (edge (N0, C) bool over its voxels (or ``np.packbits`` of it along
+        the cameras), camera centres (C, 3), silhouette growth metres) or None: voxels
+        from silhouettes, fitted with the hull loss (:func:`fit_voxel_model`; the hull
+        bounds the body only where a silhouette edge does).  Without it all voxels are
+        taken as the body's surface (exact voxelisations): plain least squares.
 
     Returns
     -------
@@ -1211,7 +1444,8 @@ def acquire(results: Sequence, config: AcquisitionConfig = AcquisitionConfig(), 
         Fewer than ``config.min_key_frames`` registered frames.
     """
     with blas_limit(1):
-        return _acquire(list(results), config, progress, frame_numbers)
+        return _acquire(list(results), config, progress, frame_numbers,
+                        None if views is None else list(views))
 
 
 def _ankles_from_floor(J: np.ndarray, results: Sequence) -> np.ndarray:
@@ -1248,7 +1482,7 @@ def _ankles_from_floor(J: np.ndarray, results: Sequence) -> np.ndarray:
     return J
 
 
-def _acquire(results, config, progress, frame_numbers) -> Acquisition:
+def _acquire(results, config, progress, frame_numbers, views=None) -> Acquisition:
     rejected = _rejections(results)
     keys = select_key_frames(results, config.n_key_frames)
     n_ok = sum(1 for r in results if r is not None and r.ok)
@@ -1273,7 +1507,11 @@ def _acquire(results, config, progress, frame_numbers) -> Acquisition:
         keys = [k for k, ok in zip(keys, keep) if ok]
         kres = [r for r, ok in zip(kres, keep) if ok]
     skel_poses = poses
-    model, poses, rms, hist_v, initial = fit_voxel_model(model, kres, poses, config, progress=progress)
+    kviews = None if views is None else [views[k] for k in keys]
+    if kviews is not None and any(v is None for v in kviews):
+        kviews = None
+    model, poses, rms, hist_v, initial = fit_voxel_model(model, kres, poses, config, progress=progress,
+                                                         views=kviews)
     return Acquisition(model=model, key_frames=keys, poses=poses, stature_m=model.stature,
                        stature_estimate_m=H0, skeleton_residual_m=skel_rms, residual_m=rms,
                        rejected=rejected, n_frames=len(results),
@@ -1354,12 +1592,16 @@ def acquire_prepared(prep, config: AcquisitionConfig | None = None, *, progress=
     frames = list(prep.frames)[::acfg.frame_stride]
     if acfg.max_frames:
         frames = frames[:acfg.max_frames]
-    results, numbers, heights = [], [], []
+    results, numbers, heights, views = [], [], [], []
+    centres = np.stack([np.asarray(cam.center, dtype=np.float64) for cam in prep.rig])
     bar = _bar(len(frames), "bottom-up", bars)
     try:
         for j, fr in enumerate(frame_stages(prep, frames)):
             results.append(fr.bottom_up)
             numbers.append(fr.frame)
+            bu = fr.bottom_up
+            views.append(_view(bu, prep, fr, centres) if (bu is not None and bu.ok and acfg.hull_loss)
+                         else None)
             if fr.voxels is not None and fr.voxels.count:
                 z = np.asarray(fr.voxels.centres)[:, 2]
                 heights.append(float(z.max() - z.min() + fr.voxels.voxel_size))
@@ -1396,7 +1638,8 @@ def acquire_prepared(prep, config: AcquisitionConfig | None = None, *, progress=
             progress(0.6 + 0.4 * min(done[0] / total, 1.0), "model acquisition")
 
     try:
-        acq = acquire(results, acfg, progress=step, frame_numbers=numbers)
+        acq = acquire(results, acfg, progress=step, frame_numbers=numbers,
+                      views=views if acfg.hull_loss else None)
     finally:
         if bar is not None:
             bar.close()
@@ -1404,6 +1647,21 @@ def acquire_prepared(prep, config: AcquisitionConfig | None = None, *, progress=
     object.__setattr__(acq, "_prep", prep)
     object.__setattr__(acq, "_config", acfg)
     return acq
+
+
+def _view(bu, prep, fr, centres: np.ndarray) -> tuple:
+    """(edge (N0, C) packed with ``np.packbits`` along the cameras, camera centres (C, 3),
+    silhouette growth metres) of a registered frame: the voxels on each camera's
+    silhouette edge (:func:`silhouette_edges`), and
+    how far the carving's inside tolerance grows the silhouettes on average (its
+    ``tolerance_px`` pixels at the subject's distance)."""
+    P = np.asarray(bu.voxels.centres)
+    with blas_limit(1):                  # the same edges run to run (thresholded)
+        edge = silhouette_edges(P, bu.voxels.voxel_size, prep.rig, fr.masks, skip=set(fr.missing))
+    c = P.mean(axis=0)
+    tol = float(getattr(prep.config.visual_hull, "tolerance_px", 0.0))
+    grow = tol * float(np.mean([np.linalg.norm(c - cam.center) / cam.K[0, 0] for cam in prep.rig]))
+    return np.packbits(edge, axis=1), centres, grow
 
 
 def stature_from_hull_heights(heights_m) -> float:

@@ -19,6 +19,10 @@ Joints along a curve are placed where the body says a joint is:
   thinnest (segments narrow towards their joints) and bends most, with a mild pull
   towards the anthropometric position; where the chain shows neither (a straight limb of
   uniform thickness) the anthropometric position itself is used;
+* at a clearly bent elbow or knee, the joint is where the axes of its two segments meet:
+  lines fitted to the curve on either side, leaving out a joint zone of
+  :data:`JOINT_ZONE` limb radii around the joint (where the two segments' voxels mix and
+  the curve rounds the corner), refined a few times (:func:`_axes_joint`);
 * the head centre is the centroid of the head chain's voxels beyond the neck (the neck /
   head boundary found the same way as an interior joint);
 * the pelvis is the midpoint of the two hips (as in ``joints.csv``).
@@ -40,6 +44,8 @@ from .chains import CHAINS, Chain, Registration
 __all__ = ["Skeleton", "skeleton_from_registration", "JOINT_FRACTIONS"]
 
 JOINT_DEPTH = 0.8
+#: half-width of the joint zone left out of the segments' axis fits, in limb radii
+JOINT_ZONE = 1.5
 NECK_FROM_TRUNK = False
 
 _ARM = _AR["upper_arm_length"] + _AR["forearm_length"] + _AR["hand_length"]
@@ -120,6 +126,64 @@ def _line_fit(ch: Chain, curve: np.ndarray, f0: float, f1: float):
     c = curve[m].mean(axis=0)
     _, _, Vt = np.linalg.svd(curve[m] - c, full_matrices=False)
     return c, Vt[0]
+
+
+def _line_fit_s(ch: Chain, curve: np.ndarray, s0: float, s1: float):
+    """(point, unit direction) of a line fitted to the curve between two chain
+    positions (metres); None with fewer than 3 slices there."""
+    s = ch.slice_position
+    m = (s >= s0) & (s <= s1)
+    if m.sum() < 3:
+        return None
+    c = curve[m].mean(axis=0)
+    _, _, Vt = np.linalg.svd(curve[m] - c, full_matrices=False)
+    return c, Vt[0]
+
+
+def _slice_radius(ch: Chain, voxel_size: float) -> np.ndarray:
+    """Equivalent radius (metres) of each slice (one voxel thick) from its voxel count."""
+    return np.sqrt(ch.counts.astype(float) * voxel_size ** 2 / math.pi)
+
+
+def _axes_joint(ch: Chain, curve: np.ndarray, joint: np.ndarray, s_lo: float, s_hi: float,
+                voxel_size: float, rounds: int = 3):
+    """A bent limb's interior joint where the axes of its two segments meet, the axes
+    fitted to the curve on either side of the joint with the joint zone left out.
+
+    Around a bent joint the two segments' voxels mix (they overlap there, and the visual
+    hull fills the crook of the bend), so the curve rounds the corner over about a limb
+    radius on each side; a line fitted into that zone is turned towards the other segment
+    and the meeting point moves along the limb.  The zone (``JOINT_ZONE`` x the limb's
+    radius at the joint, at least two voxels) is left out on both sides, and the joint
+    estimate and the zone are refined a few times.  Fixed windows in fractions of the
+    chain's length would not do: how much of a limb the trunk hides (where the chain
+    starts) depends on the build.
+
+    Returns the joint (3,) or None (the limb is nearly straight, or too short a part of a
+    segment is left).
+    """
+    s = ch.slice_position
+    rad = _slice_radius(ch, voxel_size)
+    p = None
+    near = joint
+    for _ in range(rounds):
+        sj = float(s[int(np.argmin(np.linalg.norm(curve - near, axis=1)))])
+        win = np.abs(s - sj) < 0.1
+        r = float(np.median(rad[win])) if win.any() else float(np.median(rad))
+        m = max(2.0 * voxel_size, JOINT_ZONE * r)
+        q = _line_meet(_line_fit_s(ch, curve, s_lo, sj - m), _line_fit_s(ch, curve, sj + m, s_hi),
+                       joint)
+        if q is None:
+            break
+        p = q
+        near = q
+    return p
+
+
+def _end_s(ch: Chain, curve: np.ndarray, joint: np.ndarray, margin: float) -> float:
+    """Chain position (metres) ``margin`` before the slice nearest to a distal joint."""
+    s = ch.slice_position
+    return float(s[int(np.argmin(np.linalg.norm(curve - joint, axis=1)))]) - margin
 
 
 def _interior_joint(ch: Chain, curve: np.ndarray, frac: float, half_window: float = 0.12,
@@ -250,6 +314,11 @@ def skeleton_from_registration(reg: Registration, voxel_centres: np.ndarray,
             p = _line_meet(_line_fit(ch, curve, 0.08, fe - 0.06), _line_fit(ch, curve, fe + 0.06, fw - 0.04),
                            J[idx[side + "elbow"]])
             if p is not None:
+                # refined with the joint zone left out of both lines
+                q = _axes_joint(ch, curve, p, 0.05 * L, _end_s(ch, curve, J[idx[side + "wrist"]], r_base),
+                                voxel_size)
+                p = p if q is None else q
+            if p is not None:
                 J[idx[side + "elbow"]], methods[side + "elbow"] = p, "axes"
         else:
             J[idx[side + "hip"]] = base
@@ -259,6 +328,10 @@ def skeleton_from_registration(reg: Registration, voxel_centres: np.ndarray,
             fk, fa = JOINT_FRACTIONS["knee"], JOINT_FRACTIONS["ankle"]
             p = _line_meet(_line_fit(ch, curve, 0.08, fk - 0.06), _line_fit(ch, curve, fk + 0.06, fa - 0.04),
                            J[idx[side + "knee"]])
+            if p is not None:
+                q = _axes_joint(ch, curve, p, 0.05 * L, _end_s(ch, curve, J[idx[side + "ankle"]], r_base),
+                                voxel_size)
+                p = p if q is None else q
             if p is not None:
                 J[idx[side + "knee"]], methods[side + "knee"] = p, "axes"
             # the ankle lies on the shank's axis (the foot's centre line is below and in front)

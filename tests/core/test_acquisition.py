@@ -128,6 +128,10 @@ def test_config_is_validated():
         A.AcquisitionConfig(min_key_frames=30, n_key_frames=20)
     with pytest.raises(ConfigError):
         A.AcquisitionConfig(frame_stride=0)
+    for bad in ({"outside_weight": 1.5}, {"tight_deg": 0.0}, {"joint_zone": -1.0},
+                {"robust_voxels": -0.1}, {"voxel_joint_max_move_m": float("nan")}):
+        with pytest.raises(ConfigError):
+            A.AcquisitionConfig(**bad)
 
 
 def test_commit_dir_replaces_only_what_it_writes(tmp_path):
@@ -192,3 +196,74 @@ def test_fallback_is_the_average_body_at_the_hull_height_and_says_so(tmp_path):
     w = acq.write(tmp_path)
     assert (tmp_path / "model.json").exists() and "NOT acquired" in (tmp_path / "summary.txt").read_text()
     assert "poses" not in w
+
+
+def test_silhouette_edges_mark_the_rim_not_the_front():
+    """A sphere seen by one camera: voxels on its rim (perpendicular to the view) project
+    onto the silhouette's edge, those on the cap facing the camera well inside it."""
+    from mocap.core.camera import look_at
+
+    cam = look_at("c", eye=(0.0, -4.0, 0.0), target=(0.0, 0.0, 0.0), size=(320, 240), fov_x_deg=40.0)
+    R = 0.3
+    h, w = 240, 320
+    vv, uu = np.mgrid[0:h, 0:w]
+    o, d = cam.rays(np.stack([uu.ravel(), vv.ravel()], axis=1).astype(float))
+    t = -(o @ d.T)                                   # closest approach of each ray to the centre
+    dist = np.linalg.norm(o[None] + t[:, None] * d, axis=1)
+    mask = (dist < R).reshape(h, w)
+    ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    rim = np.stack([R * np.cos(ang), np.zeros_like(ang), R * np.sin(ang)], axis=1) * 0.98
+    front = np.array([[0.0, -R * 0.98, 0.0], [0.05, -0.27, 0.05], [-0.05, -0.27, -0.05]])
+    e = A.silhouette_edges(np.vstack([rim, front]), 0.02, [cam], [mask])
+    assert e.shape == (27, 1)
+    assert e[:24, 0].all() and not e[24:, 0].any()
+    # a camera skipped (a degenerate mask) bounds nothing
+    assert not A.silhouette_edges(rim, 0.02, [cam], [mask], skip={"c"}).any()
+
+
+def test_tight_only_where_a_silhouette_bounds_the_limb():
+    """A ring of cameras at a thigh's height: around a vertical thigh every direction is
+    bounded by some camera's silhouette; around a horizontal one only up and down."""
+    model = default_model(1.75)
+    ring = np.array([[4 * np.cos(a), 4 * np.sin(a), 0.6] for a in np.linspace(0, 2 * np.pi, 8, endpoint=False)])
+    i = 9                                                    # r_thigh
+    for horizontal in (False, True):
+        pose = model.standing_pose()
+        rot = pose.rotations.copy()
+        if horizontal:
+            # the body lying on its side along world x: turn the trunk by 90 deg about y
+            from mocap.core.body_model import matrix_to_rotvec, rotvec_to_matrix
+            rest0 = model.segments[0].rest
+            W = rotvec_to_matrix(np.array([0.0, np.pi / 2, 0.0])) @ rest0 @ rotvec_to_matrix(rot[0])
+            rot[0] = matrix_to_rotvec(rest0.T @ W)
+        pose = Pose(np.zeros(3), rot)
+        T = model.forward_kinematics(pose)
+        c = T[i, :3, 3] + 0.2 * T[i, :3, 2]
+        a = T[i, :3, 2]
+        assert (abs(a[2]) < 0.1) if horizontal else (abs(a[2]) > 0.9)
+        # directions perpendicular to the axis: world z (or y) and the other horizontal one
+        dirs = [np.cross(a, [1.0, 0, 0]), np.cross(a, [0, 1.0, 0]), np.cross(a, [0, 0, 1.0])]
+        dirs = [v / np.linalg.norm(v) for v in dirs if np.linalg.norm(v) > 0.5]
+        P = np.array([c + 0.06 * v for v in dirs])
+        fv = A._FrameVox(P, np.full(len(P), 4), np.full(len(P), i),
+                         edge=np.ones((len(P), len(ring)), dtype=bool), centres=ring + [0, 0, c[2] - 0.6])
+        tight = A._tight(model, pose, fv, np.cos(np.radians(20.0)))
+        if not horizontal:
+            assert tight.all()
+        else:
+            vert = np.array([abs(v[2]) > 0.9 for v in dirs])
+            assert vert.any() and (~vert).any()
+            assert tight[vert].all() and not tight[~vert].any()
+    # without silhouettes (exact voxels) every voxel counts as the surface
+    assert A._tight(model, pose, A._FrameVox(P, np.zeros(len(P), int), np.full(len(P), i)), 0.9).all()
+
+
+def test_hull_loss_bounds_the_pull_of_voxels_outside():
+    r = np.array([-0.02, -0.005, 0.0, 0.005, 0.02, 0.2])
+    assert np.array_equal(A._hull_loss(r, None, 0.0), r)
+    out = A._hull_loss(r, None, 0.01)
+    assert np.array_equal(out[:3], r[:3])                     # inside: least squares
+    assert np.all(np.diff(out) > 0)                           # still monotonic
+    assert out[5] < 0.03 and out[3] == pytest.approx(0.01 * np.sqrt(np.log1p(0.25)))
+    w = A._hull_loss(r, np.full(6, 0.1), 0.01)
+    assert np.array_equal(w[:3], r[:3]) and np.allclose(w[3:], 0.1 * out[3:])

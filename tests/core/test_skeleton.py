@@ -85,3 +85,20 @@ def test_needs_a_registered_frame():
     bad = Registration(False, "no", np.zeros(3, int), np.zeros(3))
     with pytest.raises(ValueError, match="registered"):
         skeleton_from_registration(bad, np.zeros((3, 3)), 0.02)
+
+
+@pytest.mark.parametrize("elbow", [60.0, 90.0])
+def test_bent_elbow_of_a_heavy_build_where_the_axes_meet(elbow):
+    """A heavy build's trunk hides the top of the upper arm (the chain starts far out)
+    and the segments' voxels mix over a wide zone around a bent elbow: the axes fitted
+    outside that zone still meet at the elbow (fixed windows in fractions of the chain
+    put it 3-4 cm down the arm at 90 degrees)."""
+    model = default_model(1.85, 1.25)
+    pose = pose_from_angles(model, {"r_arm_down": 30, "l_arm_down": 30, "r_elbow": elbow,
+                                    "l_elbow": elbow, "r_hip_abd": 12, "l_hip_abd": 12},
+                            heading_deg=20.0)
+    reg, sk = _skeleton(model, pose)
+    J = model.joints(pose)
+    for name in ("r_elbow", "l_elbow"):
+        assert sk.methods[name] == "axes"
+        assert np.linalg.norm(sk.joint(name) - J[JOINTS.index(name)]) < 0.02, name
