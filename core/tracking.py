@@ -132,6 +132,10 @@ class TrackingConfig:
     search_iterations: int = 25
     #: frames between two such searches while the track stays lost
     search_every: int = 10
+    #: while the poses are "uncertain" (below min_confidence, above min_pose_confidence),
+    #: frames between two re-initialisation attempts after one that found nothing (on
+    #: real footage every frame is uncertain and bottom-up keeps failing: half the time)
+    reinit_every: int = 10
     #: in a frame below min_confidence, try each upper arm and thigh turned by this many
     #: degrees (forwards, backwards, out, in), refined, and keep what explains the
     #: silhouettes better (a limb the local correction cannot reach: an arm raised fast);
@@ -416,6 +420,7 @@ class Tracker:
         self.pose: Pose | None = None
         self._gray = self._smooth = self._reg = None
         self._last_search = -10 ** 9
+        self._last_failed_reinit = -10 ** 9   # frame of the last re-initialisation that found nothing
         self.last_frame: FrameData | None = None
 
     # -- inputs
@@ -533,7 +538,11 @@ class Tracker:
         status = "tracked"
         if conf < cfg.min_confidence:
             status = "uncertain" if conf >= cfg.min_pose_confidence else "failed"
-            if cfg.reinitialise:
+            # an "uncertain" pose (real footage whose silhouettes cannot be matched better)
+            # tries the bottom-up stages again only every reinit_every frames after an
+            # attempt that found nothing; a "failed" one every frame
+            backoff = status == "uncertain" and frame - self._last_failed_reinit < cfg.reinit_every
+            if cfg.reinitialise and not backoff:
                 cand = self._reinitialise(pose, images, masks, bottom_up, frame) if bottom_up else None
                 if (cand is None or cand[1] < cfg.min_confidence) and hull is not None \
                         and frame - self._last_search >= cfg.search_every:
@@ -548,6 +557,8 @@ class Tracker:
                     pose, conf = cand
                     reg, mm = register_pixels(self.model, self.rig, pose, cfg, seed=frame)
                     status = "reinitialised"
+                else:
+                    self._last_failed_reinit = frame
             sec["reinitialise"] = time.perf_counter() - t6
         self.last_frame = fd
         self.pose = pose

@@ -216,3 +216,28 @@ def test_limb_search_brings_back_an_arm_the_correction_cannot_reach(take):
     assert errs[0.0][0] > 80                      # the correction alone leaves the arm off
     assert errs[35.0][0] < 0.5 * errs[0.0][0]     # the search brings it back
     assert errs[35.0][1] > errs[0.0][1]
+
+
+def test_uncertain_frames_retry_reinitialisation_only_every_few_frames(take):
+    """Every frame below min_confidence but not lost, bottom-up never registering: the
+    bottom-up stages are asked again only every reinit_every frames (they cost as much as
+    the tracking itself on real footage); failed frames ask every time."""
+    calls = []
+
+    def never(f):
+        def bu():
+            calls.append(f)
+            return SimpleNamespace(ok=False, joints=None)
+        return bu
+
+    cfg = replace(CFG, min_confidence=0.99, reinit_every=5, search_headings=0)
+    res = collect(list(track_iter(take.model, take.prep.rig, _inputs(take, bottom_up=never), cfg,
+                                  initial_pose=take.poses[0])), 30, 1)
+    assert res.status[0] == "tracked"                     # the given first pose
+    assert all(s == "uncertain" for s in res.status[1:]), res.status
+    assert calls == [1, 6, 11], calls
+    calls.clear()
+    lost = replace(cfg, min_pose_confidence=0.995)        # every frame "failed" now
+    collect(list(track_iter(take.model, take.prep.rig, _inputs(take, bottom_up=never), lost,
+                            initial_pose=take.poses[0])), 30, 1)
+    assert calls == list(range(1, N_FRAMES)), calls
