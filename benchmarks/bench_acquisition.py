@@ -37,7 +37,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from mocap.core import acquisition as A  # noqa: E402
-from mocap.core.body_model import JOINT_ANGLES, BodyModel, default_model, joint_angles_deg  # noqa: E402
+from mocap.core.body_model import JOINT_ANGLES, SEGMENTS, BodyModel, default_model, joint_angles_deg  # noqa: E402
 from mocap.core.bottomup import bottom_up, voxelize_body  # noqa: E402
 from mocap.core.config import load_config  # noqa: E402
 from mocap.core.synthetic import TakeSpec, make_take  # noqa: E402
@@ -102,6 +102,13 @@ def run(quick: bool = False) -> dict:
         print(f"  subject {i}: H {true.stature:.3f} -> {acq.stature_m:.3f} m, bones "
               f"{np.round(e['bones'] * 1000, 1).tolist()} mm, radii "
               f"{np.round(e['radii'].mean(), 3)}, {len(acq.key_frames)} key frames", file=sys.stderr)
+        # signed errors per bone and per radius (diagnostics: which part is off, and which way)
+        bt, be = true.bone_lengths, acq.model.bone_lengths
+        print("    bones signed mm: " + ", ".join(f"{n} {(be[n] - bt[n]) * 1000:+.1f}" for n in LONG_BONES),
+              file=sys.stderr)
+        rel = acq.model.shape_array[list(RADII_SEGS), :2] / true.shape_array[list(RADII_SEGS), :2] - 1
+        print("    radii signed (x0, y0): " + ", ".join(
+            f"{SEGMENTS[s]} {r[0]:+.2f} {r[1]:+.2f}" for s, r in zip(RADII_SEGS, rel)), file=sys.stderr)
         if first is None:
             first = acq
     bones = np.stack([e["bones"] for e in errs])

@@ -403,8 +403,9 @@ class AcquisitionConfig:
     #: a key-frame bone more than this fraction off the bone's median length: its distal
     #: joint is not used (a limb cut short or run long by bottom-up)
     bone_outlier_frac: float = 0.15
-    #: ankles of feet on the floor at the anthropometric ankle height above it (the
-    #: visual hull swells above the feet and lifts the bottom-up ankles)
+    #: ankles of flat feet on the floor (heel down: some floor contact behind the ankle)
+    #: at the anthropometric ankle height above it (the visual hull swells above the
+    #: feet and lifts the bottom-up ankles; a raised heel lifts the ankle for real)
     floor_ankles: bool = True
     #: fit the shoulder joints' positions in the trunk (false: keep the anthropometric
     #: prior at the subject's stature; bottom-up places shoulders too far out along the arm)
@@ -451,6 +452,14 @@ class AcquisitionConfig:
     #: of failing (said in the summary: "default model"); false (the default): raise
     #: AcquisitionError, saying how many frames registered and why the others did not
     fallback_default_model: bool = False
+    #: a key-frame distal joint dropped by ``bone_outlier_frac`` still gives its bone's
+    #: direction to the key frame's pose (a stand-in at the model's bone length; the bone
+    #: lengths are not fitted to it): a limb whose distal joint is lost is not left
+    #: straight by the pose fit (a raised leg's shank, a hand lost to the trunk).  Off by
+    #: default: on the benchmark's subjects it fixes a raised leg's shank (radius error
+    #: 0.36 -> 0.10, thigh 21 -> 2 mm) but the stature then comes out up to 18 mm short
+    #: (small biases of every part that a misfitted shank used to hide)
+    outlier_directions: bool = False
 
     def __post_init__(self):
         if self.n_key_frames < 1:
@@ -765,6 +774,10 @@ def _fit_all_poses(model, Jt, w, initial=None):
     return poses, float(np.sqrt(np.mean(np.square(errs))))
 
 
+#: weight (joints: 1) of an outlier distal joint's stand-in in the key-frame pose fits
+_DIRECTION_WEIGHT = 0.5
+
+
 def fit_skeleton_model(joints_kj3: np.ndarray, config: AcquisitionConfig = AcquisitionConfig(),
                        *, progress=None):
     """Stature search and the pose <-> joint-location loop (paper Figure 9).
@@ -780,6 +793,14 @@ def fit_skeleton_model(joints_kj3: np.ndarray, config: AcquisitionConfig = Acqui
 
     Jall = np.asarray(joints_kj3, dtype=np.float64)
     valid = np.all(np.isfinite(Jall), axis=2)
+    Jraw = Jall.copy()
+    # such a distal joint still says which way its bone points (it lies on the limb's
+    # voxels past the parent joint, only too near or too far): with
+    # ``config.outlier_directions`` the poses are fitted to a stand-in at the model's bone
+    # length in that direction, so that the limb is not left straight or where the pose
+    # prior puts it; the bone lengths are not fitted to it
+    Udir = np.full_like(Jall, np.nan)             # unit direction parent -> joint
+    Adir = np.zeros(Jall.shape[:2], dtype=np.int64)   # the parent joint
     # a limb cut short or run long in one frame (a foot or hand lost to the trunk or to
     # the floor): its distal joint is not used where its bone is more than
     # ``bone_outlier_frac`` off the bone's upper-quartile length over the key frames (both sides)
@@ -791,9 +812,14 @@ def fit_skeleton_model(joints_kj3: np.ndarray, config: AcquisitionConfig = Acqui
         for (a, b), L in zip(pairs, Ls):
             bad = np.abs(L - med) > config.bone_outlier_frac * med
             valid[bad, _J[b]] = False
+            if config.outlier_directions:
+                d = bad & (L > 0.3 * med)
+                Udir[d, _J[b]] = (Jraw[d, _J[b]] - Jraw[d, _J[a]]) / L[d, None]
+                Adir[d, _J[b]] = _J[a]
     Jall = np.where(valid[..., None], Jall, np.nan)
     w = valid.astype(float)
     w[:, [_J["r_shoulder"], _J["l_shoulder"]]] *= config.shoulder_weight
+    has_dir = np.all(np.isfinite(Udir), axis=2) & ~valid
     H0 = stature_from_limbs(Jall)
     H0 = float(np.clip(H0, 1.0, 2.4))
     f = config.stature_search_frac
@@ -818,16 +844,29 @@ def fit_skeleton_model(joints_kj3: np.ndarray, config: AcquisitionConfig = Acqui
     if keep.sum() < max(2, int(0.5 * len(keep))):
         keep = np.ones(len(keep), dtype=bool)
     Jall, w, poses = Jall[keep], w[keep], [p for p, k in zip(poses, keep) if k]
-    poses, rms = _fit_all_poses(model, Jall, w, initial=poses)
+    # the poses' targets: the joints, and the stand-ins of outlier distal joints (their
+    # direction only) where a joint is missing
+    has_dir = has_dir[keep] & (w == 0)
+    Jpar = np.take_along_axis(Jraw[keep], Adir[keep][..., None], axis=1)
+    Udir = Udir[keep]
+    wp = np.where(has_dir, _DIRECTION_WEIGHT, w)
+
+    def targets(mdl):
+        # stand-ins at the model's bone lengths: they tell the direction, not the length
+        L = np.linalg.norm(mdl.offset_array, axis=1)
+        return np.where(has_dir[..., None], Jpar + L[None, :, None] * Udir, Jall)
+
+    Jp = targets(model)
+    poses, rms = _fit_all_poses(model, Jp, wp, initial=poses)
     history = [rms]
     for _ in range(config.skeleton_iterations):
         cand = _fit_offsets(model, poses, Jall, w, config.symmetric, relax=1.8,
                             fit_shoulders=config.fit_shoulders)
-        cposes, new = _fit_all_poses(cand, Jall, w, initial=poses)
+        cposes, new = _fit_all_poses(cand, targets(cand), wp, initial=poses)
         if new > rms:
             cand = _fit_offsets(model, poses, Jall, w, config.symmetric,
                                 fit_shoulders=config.fit_shoulders)
-            cposes, new = _fit_all_poses(cand, Jall, w, initial=poses)
+            cposes, new = _fit_all_poses(cand, targets(cand), wp, initial=poses)
         model, poses = cand, cposes
         history.append(new)
         if progress:
@@ -1453,9 +1492,10 @@ def _ankles_from_floor(J: np.ndarray, results: Sequence) -> np.ndarray:
 
     The visual hull swells above the foot (the wedge between the shin and the toes that
     no camera sees into), which lifts the bottom-up ankle.  Where a leg's lowest voxel
-    lies on the floor (the lowest voxel of all key frames), its ankle is put on the line
-    knee -> ankle at ``ankle_height`` (anthropometric ratio of the stature estimated from
-    the limbs) above the floor, if that moves it by less than 8 cm.
+    lies on the floor (the lowest voxel of all key frames) with the heel down (some of
+    the floor contact behind the ankle), its ankle is put on the line knee -> ankle at
+    ``ankle_height`` (anthropometric ratio of the stature estimated from the limbs) above
+    the floor, if that moves it by less than 8 cm.
     """
     J = np.array(J)
     h = float(results[0].voxels.voxel_size)
@@ -1471,6 +1511,13 @@ def _ankles_from_floor(J: np.ndarray, results: Sequence) -> np.ndarray:
                 continue
             a, b = J[k, _J[knee]], J[k, _J[ankle]]
             if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+                continue
+            # only a flat foot's ankle is at ankle height: the heel is down where the
+            # foot's floor contact reaches back under the ankle; a raised heel (the foot
+            # on its ball or toes) leaves all of it in front, and the ankle higher
+            Q = P[m][P[m, 2] - 0.5 * h - floor <= 1.5 * h][:, :2] - b[:2]
+            c = Q.mean(axis=0)
+            if np.linalg.norm(c) > 1e-6 and float((Q @ (c / np.linalg.norm(c))).min()) > 0.0:
                 continue
             u = (b - a) / max(np.linalg.norm(b - a), 1e-9)
             if u[2] > -0.7:                       # the shank is not near vertical

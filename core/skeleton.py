@@ -23,6 +23,12 @@ Joints along a curve are placed where the body says a joint is:
   lines fitted to the curve on either side, leaving out a joint zone of
   :data:`JOINT_ZONE` limb radii around the joint (where the two segments' voxels mix and
   the curve rounds the corner), refined a few times (:func:`_axes_joint`);
+* at a located ("axes") elbow, the wrist is :data:`WRIST_FROM_ELBOW` of the way from the
+  elbow to the chain's tip (method "tip"), replacing a chain-fraction or pinch estimate:
+  the hand always ends the chain while the trunk hides 10-25 cm of a hanging upper arm
+  (a fraction of the whole chain put the wrist 2-3 cm down the hand), and at 2 cm voxels
+  the narrowest slice of forearm + hand lay 2-4 cm past the wrist on the benchmark's
+  bodies;
 * the head centre is the centroid of the head chain's voxels beyond the neck (the neck /
   head boundary found the same way as an interior joint);
 * the pelvis is the midpoint of the two hips (as in ``joints.csv``).
@@ -62,6 +68,13 @@ JOINT_FRACTIONS: dict[str, float] = {
 }
 """Anthropometric position of each interior joint as a fraction of its chain's length
 (shoulder -> fingertip, hip -> toe, base of the neck -> top of the head)."""
+
+#: the wrist's anthropometric position between the elbow and the fingertips (forearm /
+#: (forearm + hand)): where the wrist shows no pinch, it is placed this fraction of the
+#: way from a located elbow to the chain's tip.  The fraction of the whole chain is biased:
+#: the trunk hides the first 10-25 cm of a hanging upper arm (the chain starts where the
+#: arm leaves the trunk's voxels), while the hand's tip always ends the chain.
+WRIST_FROM_ELBOW = _AR["forearm_length"] / (_AR["forearm_length"] + _AR["hand_length"])
 
 
 @dataclass(frozen=True, eq=False)
@@ -184,6 +197,14 @@ def _end_s(ch: Chain, curve: np.ndarray, joint: np.ndarray, margin: float) -> fl
     """Chain position (metres) ``margin`` before the slice nearest to a distal joint."""
     s = ch.slice_position
     return float(s[int(np.argmin(np.linalg.norm(curve - joint, axis=1)))]) - margin
+
+
+def _from_tip(ch: Chain, curve: np.ndarray, joint: np.ndarray, frac: float) -> np.ndarray:
+    """The point ``frac`` of the way along the chain from the slice nearest to a located
+    joint to the chain's tip (metres along the curve)."""
+    s = ch.slice_position
+    sj = float(s[int(np.argmin(np.linalg.norm(curve - joint, axis=1)))])
+    return _at(s, curve, sj + frac * (ch.length - sj))
 
 
 def _interior_joint(ch: Chain, curve: np.ndarray, frac: float, half_window: float = 0.12,
@@ -320,6 +341,8 @@ def skeleton_from_registration(reg: Registration, voxel_centres: np.ndarray,
                 p = p if q is None else q
             if p is not None:
                 J[idx[side + "elbow"]], methods[side + "elbow"] = p, "axes"
+                if methods[side + "wrist"] in ("ratio", "pinch"):
+                    J[idx[side + "wrist"]], methods[side + "wrist"] = _from_tip(ch, curve, p, WRIST_FROM_ELBOW), "tip"
         else:
             J[idx[side + "hip"]] = base
             methods[side + "hip"] = "end"

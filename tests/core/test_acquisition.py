@@ -267,3 +267,62 @@ def test_hull_loss_bounds_the_pull_of_voxels_outside():
     assert out[5] < 0.03 and out[3] == pytest.approx(0.01 * np.sqrt(np.log1p(0.25)))
     w = A._hull_loss(r, np.full(6, 0.1), 0.01)
     assert np.array_equal(w[:3], r[:3]) and np.allclose(w[3:], 0.1 * out[3:])
+
+
+def test_outlier_ankle_still_gives_the_shank_its_direction():
+    """A raised leg's ankle that bottom-up puts far down the foot (its shank 40 % long) is
+    an outlier for the shank's length; with ``outlier_directions`` it still turns that
+    frame's shank (a stand-in at the model's length), without it the knee stays straight
+    where the pose prior leaves it."""
+    from mocap.core.bottomup import pose_from_angles
+    from mocap.core.body_model import JOINTS
+    true = default_model(1.75, 1.0)
+    poses = list(key_poses(true, 6, seed=5))
+    raised = pose_from_angles(true, {"r_hip_flex": 60, "r_knee": 90, "l_arm_down": 40,
+                                     "r_arm_down": 40})
+    poses += [raised, raised]
+    J = np.stack([true.joints(p) for p in poses])
+    k, a = JOINTS.index("r_knee"), JOINTS.index("r_ankle")
+    J[-2:, a] = J[-2:, k] + 1.4 * (J[-2:, a] - J[-2:, k])
+    Jt = true.joints(raised)
+    want = (Jt[a] - Jt[k]) / np.linalg.norm(Jt[a] - Jt[k])
+    ang = {}
+    for on in (True, False):
+        cfg = A.AcquisitionConfig(outlier_directions=on, skeleton_iterations=2, stature_steps=1,
+                                  floor_ankles=False)
+        mdl, fitted, *_rest, keep = A.fit_skeleton_model(J, cfg)
+        assert keep.all()
+        Jm = mdl.joints(fitted[-1])
+        got = (Jm[a] - Jm[k]) / np.linalg.norm(Jm[a] - Jm[k])
+        ang[on] = np.degrees(np.arccos(np.clip(got @ want, -1, 1)))
+        # the shank's length is not pulled towards the outliers either way
+        assert abs(mdl.bone_lengths["r_shank"] - true.bone_lengths["r_shank"]) < 0.01
+    assert ang[True] < 5.0, ang
+    assert ang[False] > 30.0, ang
+
+
+def test_floor_ankles_only_under_a_flat_foot():
+    """A foot on the floor with its heel down has its ankle at ankle height; one on its
+    ball (heel raised: all the floor contact in front of the ankle) keeps its ankle."""
+    from mocap.core.body_model import ANTHROPOMETRIC_RATIOS, JOINTS
+    mdl = default_model(1.75, 1.0)
+    pose = mdl.standing_pose()
+    J = mdl.joints(pose)
+    h = 0.02
+    ra, rk = JOINTS.index("r_ankle"), JOINTS.index("r_knee")
+    J[ra, 2] += 0.03                        # the hull's swelling lifts the ankle
+    fwd = np.array([0.0, -1.0])             # the subject faces -Y
+
+    def result(back_m):
+        s = np.arange(back_m, 0.16, h)      # floor contact from back_m in front of the ankle
+        sole = np.c_[J[ra, 0] + 0 * s, J[ra, 1] + s * fwd[1], np.full_like(s, 0.5 * h)]
+        shin = np.c_[np.full(10, J[ra, 0]), np.full(10, J[ra, 1]), np.linspace(0.1, 0.5, 10)]
+        P = np.vstack([sole, shin])
+        return SimpleNamespace(voxels=SimpleNamespace(centres=P, voxel_size=h),
+                               labels=np.full(len(P), 4))
+    ah = ANTHROPOMETRIC_RATIOS["ankle_height"] * A.stature_from_limbs(J[None])
+    flat = A._ankles_from_floor(J[None], [result(-0.06)])[0]
+    assert abs(flat[ra, 2] - ah) < 1e-6
+    assert np.allclose(flat[rk], J[rk])
+    raised = A._ankles_from_floor(J[None], [result(0.06)])[0]
+    assert np.allclose(raised[ra], J[ra])

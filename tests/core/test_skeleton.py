@@ -102,3 +102,24 @@ def test_bent_elbow_of_a_heavy_build_where_the_axes_meet(elbow):
     for name in ("r_elbow", "l_elbow"):
         assert sk.methods[name] == "axes"
         assert np.linalg.norm(sk.joint(name) - J[JOINTS.index(name)]) < 0.02, name
+
+
+@pytest.mark.parametrize("elbow", [60.0, 90.0])
+def test_wrist_from_a_located_elbow_and_the_fingertips(elbow):
+    """Where the wrist shows no pinch, it lies its anthropometric fraction of the way
+    from a located elbow to the fingertips: the chain's tip is always the hand's, while
+    its start depends on how much of the upper arm the trunk hides (a heavy build's
+    hanging arm: 10-25 cm), which biased a fraction of the whole chain 2-3 cm distally."""
+    model = default_model(1.85, 1.25)
+    pose = pose_from_angles(model, {"r_arm_down": 30, "l_arm_down": 30, "r_elbow": elbow,
+                                    "l_elbow": elbow, "r_hip_abd": 12, "l_hip_abd": 12},
+                            heading_deg=20.0)
+    reg, sk = _skeleton(model, pose)
+    J = model.joints(pose)
+    for side in ("r_", "l_"):
+        assert sk.methods[side + "elbow"] == "axes"
+        assert sk.methods[side + "wrist"] == "tip"
+        e, w = J[JOINTS.index(side + "elbow")], J[JOINTS.index(side + "wrist")]
+        along = float((sk.joint(side + "wrist") - w) @ ((w - e) / np.linalg.norm(w - e)))
+        assert abs(along) < 0.015, (side, along)
+        assert np.linalg.norm(sk.joint(side + "wrist") - w) < 0.025, side
