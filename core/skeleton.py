@@ -193,6 +193,19 @@ def _axes_joint(ch: Chain, curve: np.ndarray, joint: np.ndarray, s_lo: float, s_
     return p
 
 
+def _bent_joint(ch: Chain, curve: np.ndarray, joint: np.ndarray, distal: np.ndarray, mid: str,
+                end: str, length: float, r_base: float, voxel_size: float):
+    """Elbow or knee (``mid``) where the axes of the limb's two segments meet: lines fitted
+    at fixed fractions of the chain first, then refined with the joint zone left out of
+    both (:func:`_axes_joint`); None when the limb is too straight to tell."""
+    fm, fe = JOINT_FRACTIONS[mid], JOINT_FRACTIONS[end]
+    p = _line_meet(_line_fit(ch, curve, 0.08, fm - 0.06), _line_fit(ch, curve, fm + 0.06, fe - 0.04), joint)
+    if p is None:
+        return None
+    q = _axes_joint(ch, curve, p, 0.05 * length, _end_s(ch, curve, distal, r_base), voxel_size)
+    return p if q is None else q
+
+
 def _end_s(ch: Chain, curve: np.ndarray, joint: np.ndarray, margin: float) -> float:
     """Chain position (metres) ``margin`` before the slice nearest to a distal joint."""
     s = ch.slice_position
@@ -331,14 +344,8 @@ def skeleton_from_registration(reg: Registration, voxel_centres: np.ndarray,
             methods[side + "shoulder"] = "end"
             for jn in ("elbow", "wrist"):
                 J[idx[side + jn]], methods[side + jn] = _interior_joint(ch, curve, frac(jn))
-            fe, fw = JOINT_FRACTIONS["elbow"], JOINT_FRACTIONS["wrist"]
-            p = _line_meet(_line_fit(ch, curve, 0.08, fe - 0.06), _line_fit(ch, curve, fe + 0.06, fw - 0.04),
-                           J[idx[side + "elbow"]])
-            if p is not None:
-                # refined with the joint zone left out of both lines
-                q = _axes_joint(ch, curve, p, 0.05 * L, _end_s(ch, curve, J[idx[side + "wrist"]], r_base),
-                                voxel_size)
-                p = p if q is None else q
+            p = _bent_joint(ch, curve, J[idx[side + "elbow"]], J[idx[side + "wrist"]], "elbow", "wrist",
+                            L, r_base, voxel_size)
             if p is not None:
                 J[idx[side + "elbow"]], methods[side + "elbow"] = p, "axes"
                 if methods[side + "wrist"] in ("ratio", "pinch"):
@@ -348,13 +355,8 @@ def skeleton_from_registration(reg: Registration, voxel_centres: np.ndarray,
             methods[side + "hip"] = "end"
             for jn in ("knee", "ankle"):
                 J[idx[side + jn]], methods[side + jn] = _interior_joint(ch, curve, frac(jn))
-            fk, fa = JOINT_FRACTIONS["knee"], JOINT_FRACTIONS["ankle"]
-            p = _line_meet(_line_fit(ch, curve, 0.08, fk - 0.06), _line_fit(ch, curve, fk + 0.06, fa - 0.04),
-                           J[idx[side + "knee"]])
-            if p is not None:
-                q = _axes_joint(ch, curve, p, 0.05 * L, _end_s(ch, curve, J[idx[side + "ankle"]], r_base),
-                                voxel_size)
-                p = p if q is None else q
+            p = _bent_joint(ch, curve, J[idx[side + "knee"]], J[idx[side + "ankle"]], "knee", "ankle",
+                            L, r_base, voxel_size)
             if p is not None:
                 J[idx[side + "knee"]], methods[side + "knee"] = p, "axes"
             # the ankle lies on the shank's axis (the foot's centre line is below and in front)
