@@ -87,18 +87,24 @@ def test_needs_a_registered_frame():
         skeleton_from_registration(bad, np.zeros((3, 3)), 0.02)
 
 
+def _heavy_build_bent_arms(elbow_deg):
+    """Skeleton and true joints of a heavy build (1.85 m, build 1.25), arms hanging
+    30 deg out with both elbows bent by ``elbow_deg``."""
+    model = default_model(1.85, 1.25)
+    pose = pose_from_angles(model, {"r_arm_down": 30, "l_arm_down": 30, "r_elbow": elbow_deg,
+                                    "l_elbow": elbow_deg, "r_hip_abd": 12, "l_hip_abd": 12},
+                            heading_deg=20.0)
+    _, sk = _skeleton(model, pose)
+    return sk, model.joints(pose)
+
+
 @pytest.mark.parametrize("elbow", [60.0, 90.0])
 def test_bent_elbow_of_a_heavy_build_where_the_axes_meet(elbow):
     """A heavy build's trunk hides the top of the upper arm (the chain starts far out)
     and the segments' voxels mix over a wide zone around a bent elbow: the axes fitted
     outside that zone still meet at the elbow (fixed windows in fractions of the chain
     put it 3-4 cm down the arm at 90 degrees)."""
-    model = default_model(1.85, 1.25)
-    pose = pose_from_angles(model, {"r_arm_down": 30, "l_arm_down": 30, "r_elbow": elbow,
-                                    "l_elbow": elbow, "r_hip_abd": 12, "l_hip_abd": 12},
-                            heading_deg=20.0)
-    reg, sk = _skeleton(model, pose)
-    J = model.joints(pose)
+    sk, J = _heavy_build_bent_arms(elbow)
     for name in ("r_elbow", "l_elbow"):
         assert sk.methods[name] == "axes"
         assert np.linalg.norm(sk.joint(name) - J[JOINTS.index(name)]) < 0.02, name
@@ -110,12 +116,7 @@ def test_wrist_from_a_located_elbow_and_the_fingertips(elbow):
     from a located elbow to the fingertips: the chain's tip is always the hand's, while
     its start depends on how much of the upper arm the trunk hides (a heavy build's
     hanging arm: 10-25 cm), which biased a fraction of the whole chain 2-3 cm distally."""
-    model = default_model(1.85, 1.25)
-    pose = pose_from_angles(model, {"r_arm_down": 30, "l_arm_down": 30, "r_elbow": elbow,
-                                    "l_elbow": elbow, "r_hip_abd": 12, "l_hip_abd": 12},
-                            heading_deg=20.0)
-    reg, sk = _skeleton(model, pose)
-    J = model.joints(pose)
+    sk, J = _heavy_build_bent_arms(elbow)
     for side in ("r_", "l_"):
         assert sk.methods[side + "elbow"] == "axes"
         assert sk.methods[side + "wrist"] == "tip"
