@@ -39,7 +39,10 @@ voxel).  :func:`radial_residuals` computes it vectorised; the exact surface dist
 (:meth:`BodyModel.surface_distance`) is its reference in the tests.  Voxels within
 ``joint_zone`` limb radii of a limb joint are left out (the two segments' voxels mix
 there, and the hull fills the crook of a bend), and the joint locations stay within
-``voxel_joint_max_move_m`` of the skeleton model's.
+``voxel_joint_max_move_m`` of the skeleton model's.  The taper of each segment is pulled
+weakly (``taper_weight``) towards the average body's, the same anchor every round (a
+pull towards the previous round's taper let phantom volume near a distal joint widen
+the shanks towards the ankle a little more each round, x0 shrinking with it).
 
 **The hull loss** (voxels from silhouettes, :func:`acquire_prepared`).  A visual hull is
 a superset of the body: its surface is the body's only where some camera's silhouette
@@ -425,7 +428,10 @@ class AcquisitionConfig:
     joint_zone: float = 1.0
     #: voxel-model fit: each joint location moves at most this far from the skeleton
     #: model's, metres (a straight limb's joint is seen only through its pinch; 0: no limit)
-    voxel_joint_max_move_m: float = 0.02
+    voxel_joint_max_move_m: float = 0.01
+    #: voxel-model fit: the joint locations' step from the skeleton model's, scaled by
+    #: this (over-relaxation: > 1 speeds up the slow pose <-> joints alternation)
+    voxel_joint_relax: float = 1.5
     #: acquire_prepared: fit the voxel model with the hull loss (the visual hull is a
     #: superset of the body: it bounds the body only where a silhouette edge does)
     hull_loss: bool = True
@@ -441,6 +447,9 @@ class AcquisitionConfig:
     #: hull loss: pull (metres of residual per unit of log(y0 / x0)) towards the average
     #: body's cross-section shape, for directions no silhouette bounds
     aspect_weight: float = 0.003
+    #: voxel-model fit: pull (metres of residual per unit of taper s) towards the
+    #: average body's taper of each segment
+    taper_weight: float = 0.002
     #: acquire_take: run bottom-up on every n-th frame of the take
     frame_stride: int = 2
     #: acquire_take: examine at most this many frames (0 = all)
@@ -478,9 +487,12 @@ class AcquisitionConfig:
             raise ConfigError(f"[acquisition] frame_stride must be >= 1, got {self.frame_stride}")
         if self.tolerance_m < 0:
             raise ConfigError(f"[acquisition] tolerance_m must be >= 0, got {self.tolerance_m}")
-        for name in ("joint_zone", "voxel_joint_max_move_m", "robust_voxels", "aspect_weight"):
+        for name in ("joint_zone", "voxel_joint_max_move_m", "robust_voxels", "aspect_weight",
+                     "taper_weight"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"[acquisition] {name} must be >= 0, got {getattr(self, name)}")
+        if not self.voxel_joint_relax > 0:
+            raise ConfigError(f"[acquisition] voxel_joint_relax must be > 0, got {self.voxel_joint_relax}")
         if not 0 <= self.outside_weight <= 1:
             raise ConfigError(f"[acquisition] outside_weight must be in [0, 1], got {self.outside_weight}")
         if not 0 < self.tight_deg <= 90:
@@ -1267,7 +1279,8 @@ def _segment_locals(model, frames: list[_FrameVox], poses: list[Pose], weights: 
 
 def _fit_shapes(model: BodyModel, frames, poses, offset_m: float, init: bool,
                 ref: np.ndarray | None = None, outside_weight: float = 1.0,
-                zone: float = 0.0, aspect_weight: float = 0.0, robust_m: float = 0.0) -> BodyModel:
+                zone: float = 0.0, aspect_weight: float = 0.0, robust_m: float = 0.0,
+                taper_weight: float = 0.002) -> BodyModel:
     """Super-quadric x0, y0 and taper s of every segment that minimise the voxel-model
     error over all key frames (poses fixed); the end segments' (head, hands, feet)
     lengths z0 from their voxels' extent.  With ``init``: the closed-form start (radii
@@ -1313,7 +1326,10 @@ def _fit_shapes(model: BodyModel, frames, poses, offset_m: float, init: bool,
                 prm = np.array([x[0], x[1], z0c, dc, x[2]])
                 out.append(_hull_loss(radial_residuals(q, prm, offset_m), wq, robust_m))
             R = np.stack(out) / math.sqrt(len(q))
-            pri = 0.002 * (X[:, 2:3] - s)       # a weak pull keeps the taper sensible
+            # a pull towards the average body's taper: the hull's cross-sections near the
+            # ends of a limb hold phantom volume (crooks, the other leg, the foot), which a
+            # free taper turns into a limb that widens towards its distal end
+            pri = taper_weight * (X[:, 2:3] - (s if ref is None else ref[i, 4]))
             parts = [R, pri]
             if aspect_weight > 0 and ref is not None:
                 # a weak pull towards the average body's cross-section shape: decides a
@@ -1366,7 +1382,8 @@ def fit_voxel_model(model: BodyModel, results: Sequence, poses: list[Pose],
         fv.seg = _assign_segments(model, pose, fv.P, fv.chain)
     ref = model.shape_array           # the average body of the skeleton stage's stature
     zone = config.joint_zone
-    model = _fit_shapes(model, frames, poses, off, init=True, ref=ref, zone=zone)
+    model = _fit_shapes(model, frames, poses, off, init=True, ref=ref, zone=zone,
+                        taper_weight=config.taper_weight)
     initial = model
     history = []
     rms_prev = math.inf
@@ -1391,11 +1408,12 @@ def fit_voxel_model(model: BodyModel, results: Sequence, poses: list[Pose],
             errs.append(e)
         poses = new_poses
         if config.voxel_joints:
-            model = _fit_offsets_to_voxels(model, frames, poses, off_l, config.symmetric, relax=1.5,
+            model = _fit_offsets_to_voxels(model, frames, poses, off_l, config.symmetric, relax=config.voxel_joint_relax,
                                            fit_shoulders=config.fit_shoulders, zone=zone, robust_m=rob,
                                            q_ref=q_skel, max_move_m=config.voxel_joint_max_move_m)
         model = _fit_shapes(model, frames, poses, off_l, init=False, ref=ref, zone=zone, robust_m=rob,
-                            aspect_weight=config.aspect_weight if hull else 0.0)
+                            aspect_weight=config.aspect_weight if hull else 0.0,
+                            taper_weight=config.taper_weight)
         # residual of the final model over the segments' middles
         local, seg = _segment_locals(model, frames, poses)
         sh = model.shape_array

@@ -326,3 +326,43 @@ def test_floor_ankles_only_under_a_flat_foot():
     assert np.allclose(flat[rk], J[rk])
     raised = A._ankles_from_floor(J[None], [result(0.06)])[0]
     assert np.allclose(raised[ra], J[ra])
+
+
+def test_taper_pull_is_anchored_to_the_average_body_and_does_not_drift():
+    """Phantom volume at the distal end of a shank (the hull's crook, the other leg) turns
+    a free taper into a shank that widens towards the ankle, with x0 shrunk.  The weak
+    pull towards the average body's taper gives the same answer round after round of the
+    pose <-> shape loop; a pull towards the previous round's taper (what the loop did
+    before) lets it drift further every round, and x0 with it."""
+    model = default_model(1.75)
+    pose = model.standing_pose()
+    mesh = model.mesh(pose)
+    i = 10                                                   # r_shank
+    sel = mesh.vertex_segment == i
+    P, loc = mesh.vertices[sel], mesh.vertex_local[sel]
+    z0 = model.shape_array[i, 2]
+    # widen the lower 45 % of the shank outward from its axis by up to 2.5 cm
+    t = np.clip((loc[:, 2] / z0 - 0.55) / 0.45, 0.0, 1.0)
+    T = model.forward_kinematics(pose)[i]
+    radial = loc.copy()
+    radial[:, 2] = 0.0
+    radial /= np.maximum(np.linalg.norm(radial, axis=1, keepdims=True), 1e-9)
+    P = P + (radial * (0.025 * t)[:, None]) @ T[:3, :3].T
+    fv = A._FrameVox(P, np.zeros(len(P), int), np.full(len(P), i))
+    ref = model.shape_array
+    w = A.AcquisitionConfig().taper_weight
+
+    def rounds(anchor):
+        m, s = model, []
+        for _ in range(5):
+            m = A._fit_shapes(m, [fv], [pose], 0.0, init=False, ref=ref if anchor else None,
+                              taper_weight=w)
+            s.append(m.shape_array[i, 4])
+        return m.shape_array[i], np.array(s)
+
+    (anchored, s_a), (drifting, s_d) = rounds(True), rounds(False)
+    assert s_a[0] > ref[i, 4] + 0.3                          # the phantom does move it
+    assert np.ptp(s_a) < 0.02                                # ... once, not every round
+    assert s_d[-1] > s_d[0] + 0.1                            # the old pull drifts
+    assert np.all(np.abs(anchored[:2] / ref[i, :2] - 1) < 0.12), anchored
+    assert np.all(anchored[:2] > drifting[:2] + 0.001), (anchored, drifting)
