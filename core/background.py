@@ -31,6 +31,17 @@ his torso, and a second person who lingers is kept too.  What this module does:
    surroundings (``cv2.inpaint``), and that guess then picks, per pixel, the tight
    cluster of a few frames nearest it: the background where it was seen for a moment
    (where none is near, the guess stays, with a raised sigma).
+   Optionally (``ghost_round``, off by default) the geometry then checks the ghost: masks against
+   the repaired estimate, a strict visual hull (every camera must agree, ``k_missing =
+   0``: a false blob in one camera's mask carves nothing into the others), the hull
+   projected with a margin marks per frame where the subject may be, and each ghost
+   pixel free in at least ``min_free`` frames takes the median over those frames.  The
+   colour guess cannot follow a textured background (window blinds behind a subject who
+   stood before them for half the take); the frames where the hull leaves the pixel
+   free show it.  On the Pose2Sim demo this re-sees 6-10 % of an image and tightens the
+   silhouettes against fixed poses, but end to end it helped Demo_SinglePerson (lowest
+   camera's IoU +0.012) and hurt Trial_2 (-0.051), and it costs a pass of segmentation
+   and carving (about 10 s per take): hence off.
 5. **Optionally** (``iterations`` > 0, off by default) the geometry refines it: masks
    against the estimate, a tolerant visual hull (``k_missing = 1``), the hull projected
    into every camera plus the camera's own mask (dilated, closed) mark per frame where a
@@ -62,6 +73,7 @@ from .errors import MocapError
 from .silhouettes import BackgroundModel, SilhouetteConfig, _ratio_mode, _temporal_median, segment_frames
 
 __all__ = ["BackgroundError", "BackgroundEstimate", "estimate_background", "align_take", "repair_ghosts",
+           "reseen_ghost",
            "channel_gains", "modal_background", "subject_region", "masked_median",
            "read_take_frames"]
 
@@ -97,6 +109,9 @@ class BackgroundEstimate:
     ghosts : dict
         Camera name -> fraction of the image found to hold a ghost of the subject and
         filled from its surroundings (:func:`repair_ghosts`).
+    ghosts_seen : dict
+        Camera name -> fraction of the image (inside the ghost) re-estimated from the
+        frames where the strict hull left it free (``ghost_round``).
     """
 
     models: tuple
@@ -107,6 +122,7 @@ class BackgroundEstimate:
     method: str = "mode"
     rounds: int = 0
     ghosts: dict = field(default_factory=dict)
+    ghosts_seen: dict = field(default_factory=dict)
 
     def describe(self) -> str:
         worst = max(self.inpainted.values()) if self.inpainted else 0.0
@@ -117,7 +133,9 @@ class BackgroundEstimate:
         ghost = max(self.ghosts.values()) if self.ghosts else 0.0
         return (f"ESTIMATED without plates from {n} frames of {len(self.frames_used)} take(s): {how}"
                 + (f"; {worst:.1%} of an image inpainted" if worst else "")
-                + (f"; ghosts of the subject filled in (up to {ghost:.1%} of an image)" if ghost else ""))
+                + (f"; ghosts of the subject filled in (up to {ghost:.1%} of an image)" if ghost else "")
+                + (f", up to {max(self.ghosts_seen.values()):.1%} re-seen where the hull left them free"
+                   if ghost and self.ghosts_seen else ""))
 
 
 # --------------------------------------------------------------------------------------
@@ -188,6 +206,46 @@ def repair_ghosts(mean: np.ndarray, sigma: np.ndarray, typical, *, stack=None, r
         mean[ys[seen], xs[seen]] = value[seen]
         sigma[ys[seen], xs[seen]] = np.float32(1.5) * np.asarray(typical, np.float32)
     return mean, sigma, ghost
+
+
+def reseen_ghost(stack: np.ndarray, covered: np.ndarray, mean: np.ndarray, sigma: np.ndarray,
+                 ghost: np.ndarray, typical, min_free: int):
+    """Re-estimate a ghost from the frames where the subject is known to be elsewhere.
+
+    Parameters
+    ----------
+    stack : (N, H, W[, C]) uint8 array
+        The frames the estimate came from.
+    covered : (N, H, W) bool array
+        Per frame, where the subject may be (a strict hull projected with a margin, see
+        :func:`subject_region`).
+    mean, sigma : (H, W[, C]) float32 arrays
+        The estimate after :func:`repair_ghosts`, and its noise sigma.
+    ghost : (H, W) bool array
+        The ghost :func:`repair_ghosts` found.
+    typical : float or (C,) array
+        The camera's typical sigma.
+    min_free : int
+        Frames a ghost pixel must be free in to be re-estimated.
+
+    Returns
+    -------
+    mean, sigma : new arrays; at the ghost pixels free in at least ``min_free`` frames,
+        the median over those frames and 1.5 x the typical sigma (seen, not guessed);
+    taken : (H, W) bool array, those pixels.
+    """
+    ghost = np.asarray(ghost, bool)
+    prior = np.array(mean, np.float32, copy=True)
+    ys, xs = np.nonzero(ghost)
+    if ys.size:  # masked_median keeps the fallback where no frame covers a pixel
+        prior[ys, xs] = np.median(np.asarray(stack)[:, ys, xs], axis=0)
+    med, n_free, _ = masked_median(stack, covered, prior)
+    taken = ghost & (n_free >= int(min_free))
+    mean = np.array(mean, np.float32, copy=True)
+    sigma = np.array(sigma, np.float32, copy=True)
+    mean[taken] = med[taken]
+    sigma[taken] = np.float32(1.5) * np.asarray(typical, np.float32)
+    return mean, sigma, taken
 
 
 def _nearest_tight_cluster(samples: np.ndarray, prior: np.ndarray, k: int, max_width: float,
@@ -422,7 +480,7 @@ def estimate_background(takes: Sequence[Mapping[str, np.ndarray]], rig, *, volum
                         column_radius_m: float = 0.0, use_masks: bool = True,
                         initial: str = "mode", mode_fraction: float = 0.3,
                         shadow_regions=None, inpaint: bool = False, ghosts: bool = True,
-                        progress=None) -> BackgroundEstimate:
+                        ghost_round: bool = False, progress=None) -> BackgroundEstimate:
     """Background model per camera from the frames of one or more takes of ``rig``.
 
     Parameters
@@ -474,6 +532,13 @@ def estimate_background(takes: Sequence[Mapping[str, np.ndarray]], rig, *, volum
         Find the subject's ghost in the first estimate (where he stood still for most of
         the frames) and fill it from its surroundings (:func:`repair_ghosts`); only with
         ``initial="mode"``, whose cluster spread shows the ghost's rim.
+    ghost_round : bool
+        Then re-estimate the ghost pixels from the frames where a strict hull
+        (``k_missing = 0``, ``voxel_size``, projected without the cameras' own masks)
+        leaves them free: the median over those frames where there are at least
+        ``min_free`` of them, with sigma 1.5 x the camera's typical (seen, not guessed).
+        One pass of segmentation and carving over the frames used.  Off by default
+        (see the module's notes).
     progress : callable(str), optional
         Called with a line per step.
 
@@ -561,38 +626,65 @@ def estimate_background(takes: Sequence[Mapping[str, np.ndarray]], rig, *, volum
     # noise sigma per pixel from the first estimate's spread (robust to the subject: the
     # tightest cluster / the median absolute deviation), 7x7 smoothed, kept within
     # [0.5, 3] x the camera's typical sigma (a pixel the subject covered for long)
-    sig, ghost_frac = {}, {}
+    sig, ghost_frac, ghost_mask, typical = {}, {}, {}, {}
     for c in names:
         sp = cv2.blur(spreads[c], (7, 7), borderType=cv2.BORDER_REFLECT)
         typ = np.median(sp.reshape(-1, sp.shape[-1]) if sp.ndim == 3 else sp.ravel(), axis=0)
         typ = np.maximum(typ, config.noise_floor)
         sig[c] = np.clip(sp, 0.5 * typ, 3.0 * typ).astype(np.float32)
+        typical[c] = typ
         if ghosts and initial == "mode":
             meds[c], sig[c], g = repair_ghosts(meds[c], sig[c], typ, stack=pooled[c])
             plain[c] = meds[c]
             ghost_frac[c] = float(g.mean())
+            ghost_mask[c] = g
     del spreads
-    if iterations > 0:
+    ghost_round = ghost_round and any(g.any() for g in ghost_mask.values())
+    if iterations > 0 or ghost_round:
         from .silhouettes import floor_shadow_region
 
         vol = volume if volume is not None else CaptureVolume.from_rig(rig)
-        km = (1 if len(names) > 2 else 0) if k_missing is None else int(k_missing)
-        carver = HullCarver(rig, vol, voxel_size, k_missing=km)
         if shadow_regions is None:  # as core.pipeline does: the floor around the volume
             centre = 0.5 * (vol.lo[:2] + vol.hi[:2])
             radius = 0.5 * float(np.hypot(*(vol.hi[:2] - vol.lo[:2]))) + 0.5
             shadow_regions = [floor_shadow_region(cam, centre, radius, floor_z=float(vol.lo[2]))
                               for cam in rig]
-    for it in range(int(iterations)):
+
+    def covered_by_hull(carver, use_own_masks):
+        """Camera name -> (N, H, W) bool: where the hull of each frame's masks (against
+        the current estimate) projects, and the camera's own mask if asked."""
         models = [_model(c, meds[c], sig[c], excluded[c], config, region=r)
                   for c, r in zip(names, shadow_regions)]
+        out = {c: np.zeros((n_total,) + pooled[c].shape[1:3], bool) for c in names}
         for i in range(n_total):
             res = segment_frames(models, [pooled[c][i] for c in names], config)
             vox = carver.carve_frame(res.masks, allow_empty=True).voxels
             for cam, m in zip(rig, res.masks):
-                excluded[cam.name][i] = subject_region(
-                    cam, vox, m if use_masks else None, column_radius_m=column_radius_m,
+                out[cam.name][i] = subject_region(
+                    cam, vox, m if use_own_masks else None, column_radius_m=column_radius_m,
                     floor_z=float(vol.lo[2]))
+        return out
+
+    ghost_seen = {}
+    if ghost_round:
+        strict = covered_by_hull(HullCarver(rig, vol, voxel_size, k_missing=0), False)
+        for c in names:
+            g = ghost_mask.get(c)
+            if g is None or not g.any():
+                ghost_seen[c] = 0.0
+                continue
+            meds[c], sig[c], take = reseen_ghost(pooled[c], strict[c], meds[c], sig[c], g,
+                                                 typical[c], min_free)
+            plain[c] = meds[c]
+            ghost_seen[c] = float(take.mean())
+        del strict
+        say("ghosts re-seen where the strict hull leaves them free: "
+            + ", ".join(f"{c} {ghost_seen[c]:.1%}" for c in names))
+    if iterations > 0:
+        km = (1 if len(names) > 2 else 0) if k_missing is None else int(k_missing)
+        carver = HullCarver(rig, vol, voxel_size, k_missing=km)
+    for it in range(int(iterations)):
+        excluded = covered_by_hull(carver, use_masks)
         for c in names:
             med, n_free, _ = masked_median(pooled[c], excluded[c], plain[c])
             never[c] = n_free < min_free
@@ -611,7 +703,7 @@ def estimate_background(takes: Sequence[Mapping[str, np.ndarray]], rig, *, volum
     return BackgroundEstimate(tuple(models), inpainted, covered,
                               [{k: v for k, v in a.items()} for a in alignment],
                               tuple(int((take_of == t).sum()) for t in range(len(takes))),
-                              initial, int(iterations), ghost_frac)
+                              initial, int(iterations), ghost_frac, ghost_seen)
 
 
 def _inpaint(med: np.ndarray, never: np.ndarray) -> np.ndarray:

@@ -23,6 +23,8 @@ it robust to what real takes contain:
 * **Global brightness changes** (auto-exposure, flicker): a gain per frame, the mode of
   the luminance ratio image / background on a sparse grid of pixels, is compensated
   before the tests.
+* **Halo**: a pixel that only a windowed test marked stays only if its colour is as near
+  a foreground interior around it as the background (``refine_window_px``).
 * **Clean-up**: a closing, small holes filled where they differ from the background
   (a real gap between the legs shows the background and stays open), the largest
   component and every component above a fraction of its area kept, specks dropped.
@@ -125,6 +127,14 @@ class SilhouetteConfig:
     texture_floor : float
         Ratio standard deviation always tolerated (a shadow's soft edge is a ramp whose
         curvature is not noise).  Default 0.012.
+    refine_window_px : int
+        Colour only: a pixel that only a windowed test made foreground stays foreground
+        only when its colour is as near the mean colour of an interior around it (of the
+        silhouette, or of the windowed-only pixels; a box of this odd side, pixels) as
+        the background's.  The windowed tests fire up to a window beyond an object's
+        outline and over blur and shadows next to it (a ragged halo on real footage); a
+        garment that resembles the background still resembles itself.  0 or 1 turns it
+        off.  Default 15.
     compensate_gain : bool
         Estimate and remove a global brightness gain per frame.  Default True.
     max_gain : float
@@ -170,6 +180,7 @@ class SilhouetteConfig:
     window_threshold: float = 3.0
     texture_threshold: float = 1.3
     texture_floor: float = 0.012
+    refine_window_px: int = 15
     compensate_gain: bool = True
     max_gain: float = 1.5
     local_gain: str = "auto"
@@ -202,12 +213,12 @@ class SilhouetteConfig:
                 bad(f.name, "expected a number")
             if not math.isfinite(float(v)) or float(v) < 0:
                 bad(f.name, "expected a finite number >= 0")
-        for name in ("window_px", "open_px", "close_px", "min_component_area"):
+        for name in ("window_px", "open_px", "close_px", "min_component_area", "refine_window_px"):
             v = getattr(self, name)
             if float(v) != int(v):
                 bad(name, "expected a whole number of pixels")
             object.__setattr__(self, name, int(v))
-        for name in ("open_px", "close_px"):
+        for name in ("open_px", "close_px", "refine_window_px"):
             if getattr(self, name) > 1 and getattr(self, name) % 2 == 0:
                 bad(name, "expected an odd kernel size (3, 5, ...) or 0 for none")
         if self.noise_floor <= 0:
@@ -959,9 +970,68 @@ def _classify(im: np.ndarray, differ_u8: np.ndarray, t: dict, gain: float,
                                   cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (reach, reach)))
         core = cv2.erode(closed, square, borderType=cv2.BORDER_REPLICATE)
         core &= (cv2.blur(differ_u8, k) >= 64).view(np.uint8)
+    refine = colour and cfg.refine_window_px > 1
+    pixel_fg = fg.copy() if refine else None
     out = fg.view(np.uint8)
     out |= part
     out |= core
+    if refine:
+        out = _refine_windowed(im, out, pixel_fg, t["mean"], gain, cfg.refine_window_px)
+    return out
+
+
+def _refine_windowed(im: np.ndarray, out: np.ndarray, fg: np.ndarray, mean: np.ndarray,
+                     gain: float, box_px: int) -> np.ndarray:
+    """Boundary refinement of the 0/1 uint8 ROI mask ``out`` (in place; returned).
+
+    A pixel that only a windowed test made foreground (in ``out``, not in ``fg``, the
+    pixel test) stays only if its colour is at least as near the mean colour of an
+    interior around it as the background ``gain * mean``.  Two interiors are tried,
+    each eroded by a 5-pixel disc and averaged over a ``box_px`` box: the whole mask's
+    (a limb next to it) and that of the windowed-only pixels (a garment that resembles
+    the background resembles itself, even beside a limb of another colour).  A thin
+    halo of blended background pixels outside an outline has no interior of its own and
+    looks like the background, not the body: it goes.  Pixels with no interior of the
+    mask in their box are kept.  ``im``: (H, W, 3) uint8 BGR; ``mean``: (H, W, 3) float32.
+    """
+    win = out & ~fg.view(np.uint8)
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+    # only pixels with some of the mask's interior in their box can go (scattered specks
+    # far from it stay, for the clean-up to drop): they bound the work
+    near = cv2.dilate(cv2.erode(out, disc, borderType=cv2.BORDER_CONSTANT, borderValue=0),
+                      cv2.getStructuringElement(cv2.MORPH_RECT, (box_px, box_px)))
+    nz = cv2.findNonZero(win & near)  # (N, 1, 2) x, y in row-major order
+    if nz is None:
+        return out
+    xs, ys = nz[:, 0, 0].astype(np.intp), nz[:, 0, 1].astype(np.intp)
+    # work in the bounding box of those pixels grown by the box's reach (+ the erosion)
+    h, w = out.shape
+    r = box_px // 2
+    y0, y1 = max(int(ys.min()) - r - 2, 0), min(int(ys.max()) + r + 3, h)
+    x0, x1 = max(int(xs.min()) - r - 2, 0), min(int(xs.max()) + r + 3, w)
+    sub = (slice(y0, y1), slice(x0, x1))
+    sy, sx = ys - y0, xs - x0
+    hb, wb = y1 - y0, x1 - x0
+    # box corners per pixel, clipped at the box's border (zero outside)
+    ya, yb = np.clip(sy - r, 0, hb) * (wb + 1), np.clip(sy + r + 1, 0, hb) * (wb + 1)
+    xa, xb = np.clip(sx - r, 0, wb), np.clip(sx + r + 1, 0, wb)
+    corners = (yb + xb, ya + xb, yb + xa, ya + xa)   # flat indices into the integral images
+    pix = im[ys, xs].astype(np.float32)     # (the ROI is a view: no reshape copies)
+    d_bg = pix - np.float32(gain) * mean[ys, xs]
+    d_bg = (d_bg * d_bg).sum(axis=1)
+    im_s = im[sub]
+    keep = np.zeros(ys.size, bool)
+    for whole, region in ((True, out[sub]), (False, win[sub])):
+        interior = cv2.erode(region, disc, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        ic = cv2.integral(interior).reshape(-1)                                  # (hb+1)(wb+1)
+        ii = cv2.integral(cv2.bitwise_and(im_s, im_s, mask=interior)).reshape(-1, 3)
+        den = (ic[corners[0]] - ic[corners[1]] - ic[corners[2]] + ic[corners[3]]).astype(np.float32)
+        num = (ii[corners[0]] - ii[corners[1]] - ii[corners[2]] + ii[corners[3]]).astype(np.float32)
+        d_fg = pix - num / np.maximum(den, 1.0)[:, None]
+        if whole:
+            keep |= den == 0
+        keep |= (den > 0) & ((d_fg * d_fg).sum(axis=1) <= d_bg)
+    out[ys[~keep], xs[~keep]] = 0
     return out
 
 

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from mocap.core.background import (BackgroundError, align_take, channel_gains, estimate_background,
-                                   masked_median, modal_background, repair_ghosts, subject_region)
+                                   masked_median, modal_background, repair_ghosts, reseen_ghost,
+                                   subject_region)
 from mocap.core.camera import Rig, look_at
 from mocap.core.visual_hull import CaptureVolume
 from mocap.core.voxels import Voxels
@@ -233,3 +234,51 @@ def test_repair_ghosts_fills_a_subject_who_stood_still():
     t2 = np.median(s2.reshape(-1, 3), axis=0)
     f2, _, g2 = repair_ghosts(m2, np.clip(s2, 0.5 * t2, 3 * t2).astype(np.float32), t2)
     assert g2.mean() < 0.002 and np.array_equal(f2[~g2], m2[~g2])
+
+
+def test_reseen_ghost_takes_the_frames_where_the_subject_is_elsewhere():
+    """A ghost over window blinds: the blinds are seen in the 8 frames where the hull
+    says the subject is elsewhere; there the median of those frames replaces the guess
+    (exactly the blinds, up to noise), with a 'seen' sigma.  Ghost pixels free in fewer
+    than min_free frames, and pixels outside the ghost, keep what they had."""
+    rng = np.random.default_rng(8)
+    n, h, w = 20, 40, 60
+    yy, xx = np.mgrid[0:h, 0:w]
+    blinds = np.where((yy // 2) % 2 == 0, 220.0, 60.0)[..., None] * np.array([1.0, 0.97, 0.9])
+    frames = np.repeat(blinds[None], n, 0) + rng.normal(0, 2.0, (n, h, w, 3))
+    covered = np.zeros((n, h, w), bool)
+    covered[:12, 10:30, 10:40] = True                   # he stands there in frames 0-11
+    covered[:, 10:30, 35:40] = True                     # ... and his arm never leaves this strip
+    frames[covered] = (60, 90, 160)                     # his torso
+    stack = np.clip(np.rint(frames), 0, 255).astype(np.uint8)
+    ghost = np.zeros((h, w), bool)
+    ghost[8:32, 8:42] = True
+    guess = np.full((h, w, 3), 140.0, np.float32)       # a smooth fill of the blinds
+    sigma = np.full((h, w, 3), 5.0, np.float32)
+    mean, sig, taken = reseen_ghost(stack, covered, guess, sigma, ghost, 1.5, min_free=4)
+    assert np.array_equal(taken, ghost & ~covered.all(axis=0))
+    err = np.abs(mean - blinds).max(axis=2)
+    assert np.median(err[taken]) < 3.0 and err[taken].max() < 8.0
+    assert np.all(sig[taken] == 2.25) and np.all(sig[~taken] == 5.0)
+    assert np.all(mean[~taken] == 140.0)
+    # where he stood, 8 free frames are too few for min_free = 9: only the ghost pixels
+    # he never covered are taken (the median of all frames)
+    m9, _, some = reseen_ghost(stack, covered, guess, sigma, ghost, 1.5, min_free=9)
+    assert np.array_equal(some, ghost & ~covered.any(axis=0))
+    assert np.median(np.abs(m9 - blinds).max(axis=2)[some]) < 3.0
+
+
+def test_ghost_round_is_skipped_without_a_ghost():
+    """Discs that never stand still leave no ghost: the strict-hull round then does not
+    run (no extra segmentation and carving) and the estimate is the same as without it."""
+    rig = _rig()
+    truth = {c.name: _texture(20 + i) for i, c in enumerate(rig)}
+    a = _take(truth, 12, 3)
+    vol = CaptureVolume.around((0.0, 0.0), (2.0, 2.0, 2.0))
+    on = estimate_background([a], rig, volume=vol, ghost_round=True)
+    off = estimate_background([a], rig, volume=vol)
+    assert all(v == 0.0 for v in on.ghosts.values())
+    for m1, m2 in zip(on.models, off.models):
+        assert np.array_equal(m1.mean, m2.mean) and np.array_equal(m1.sigma, m2.sigma)
+    assert on.ghosts_seen == {} and off.ghosts_seen == {}
+    assert "re-seen" not in on.describe()

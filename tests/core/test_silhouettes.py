@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 
@@ -296,3 +297,74 @@ def test_illumination_field_follows_drifting_daylight():
     assert mask_iou(segment(plate_model, lit, replace(model.config, local_gain="on")), fg) > 0.9
     flat = illumination_field(model, s.frames[0])
     assert flat is None or np.abs(flat - 1.0).max() < 0.03
+
+
+def test_refine_windowed_drops_a_halo_of_background_colour_and_keeps_look_alikes():
+    """Unit test of the boundary refinement: pixels that only a windowed test marked are
+    kept where their colour is nearer the silhouette's interior around them than the
+    background; pixel-test foreground is never touched."""
+    from mocap.core.silhouettes import _refine_windowed
+
+    rng = np.random.default_rng(4)
+    h, w = 120, 200
+    B = np.array([100, 120, 140], np.float32)
+    mean = np.broadcast_to(B, (h, w, 3)).astype(np.float32).copy()
+    im = np.clip(mean + rng.normal(0, 2, mean.shape), 0, 255).astype(np.uint8)
+    square = np.zeros((h, w), bool)
+    square[40:80, 30:70] = True                       # an object the pixel test found
+    im[square] = (30, 60, 200)
+    alike = np.zeros((h, w), bool)
+    alike[40:80, 120:160] = True                      # a garment 10 levels from the background
+    im[alike] = (110, 130, 150)
+    ring = lambda m: cv2.dilate(m.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool) & ~m
+    out = (square | ring(square) | alike | ring(alike)).astype(np.uint8)   # + 3-px halos
+    fg = square.copy()
+    fg[0, 0] = True                                   # a pixel-test pixel of background colour
+    out[0, 0] = 1
+    res = _refine_windowed(im, out.copy(), fg, mean, 1.0, 15).astype(bool)
+    assert np.array_equal(res[square], np.ones(square.sum(), bool))
+    assert not res[ring(square)].any()                # halo of background colour: dropped
+    assert res[alike].all()                           # the look-alike resembles its interior
+    assert not res[ring(alike)].any()
+    assert res[0, 0]                                  # pixel-test foreground stays
+    # a gain scales the background it is compared with: at gain 1.1 the look-alike
+    # garment is nearer the background than before, but still nearer itself
+    res2 = _refine_windowed(im, out.copy(), fg, mean, 1.1, 15).astype(bool)
+    assert res2[alike].all()
+
+
+def test_refinement_tightens_a_blurred_outline():
+    """A motion-blurred / defocused edge (the object blended into a textured background
+    with a Gaussian alpha of sigma 1.5 px): the windowed tests reach beyond the half-way
+    contour; the refinement brings the mask closer to it."""
+    rng = np.random.default_rng(7)
+    h, w = 160, 200
+    small = rng.uniform(60, 200, (h // 8 + 2, w // 8 + 2, 3)).astype(np.float32)
+    bg = cv2.GaussianBlur(cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC), (0, 0), 2.0)
+    plates = [np.clip(bg + rng.normal(0, 2, bg.shape), 0, 255).astype(np.uint8) for _ in range(4)]
+    yy, xx = np.mgrid[0:h, 0:w]
+    disc = ((yy - 80) ** 2 / 50.0 ** 2 + (xx - 100) ** 2 / 30.0 ** 2 <= 1).astype(np.float32)
+    alpha = cv2.GaussianBlur(disc, (0, 0), 1.5)[..., None]
+    frame = np.clip(bg * (1 - alpha) + np.float32([40, 70, 190]) * alpha
+                    + rng.normal(0, 2, bg.shape), 0, 255).astype(np.uint8)
+    truth = alpha[..., 0] >= 0.5
+    iou = {}
+    for r in (0, 15):
+        cfg = SilhouetteConfig(refine_window_px=r)
+        iou[r] = mask_iou(segment(BackgroundModel.from_plates(plates, camera="c", config=cfg), frame),
+                          truth)
+    assert iou[15] > iou[0] + 0.01 and iou[15] > 0.89
+
+
+def test_refinement_keeps_the_synthetic_scene(colour_scene):
+    """The look-alike parts of the synthetic figure (12-18 grey levels from the
+    background) survive the refinement: the IoU does not drop."""
+    s = colour_scene
+    on = BackgroundModel.from_plates(s.plates, camera="c")
+    off_cfg = SilhouetteConfig(refine_window_px=0)
+    off = BackgroundModel.from_plates(s.plates, camera="c", config=off_cfg)
+    a = [mask_iou(segment(on, f), t) for f, t in zip(s.frames, s.foreground)]
+    b = [mask_iou(segment(off, f), t) for f, t in zip(s.frames, s.foreground)]
+    assert np.mean(a) >= np.mean(b) - 0.001 and np.mean(a) > 0.99
+    with pytest.raises(ConfigError, match="refine_window_px"):
+        SilhouetteConfig(refine_window_px=4)
