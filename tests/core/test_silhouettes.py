@@ -360,7 +360,7 @@ def test_refinement_keeps_the_synthetic_scene(colour_scene):
     """The look-alike parts of the synthetic figure (12-18 grey levels from the
     background) survive the refinement: the IoU does not drop."""
     s = colour_scene
-    on = BackgroundModel.from_plates(s.plates, camera="c")
+    on = BackgroundModel.from_plates(s.plates, camera="c", config=SilhouetteConfig(refine_window_px=15))
     off_cfg = SilhouetteConfig(refine_window_px=0)
     off = BackgroundModel.from_plates(s.plates, camera="c", config=off_cfg)
     a = [mask_iou(segment(on, f), t) for f, t in zip(s.frames, s.foreground)]
