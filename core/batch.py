@@ -35,6 +35,7 @@ resumed one give identical outputs.
 """
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import os
@@ -157,7 +158,7 @@ def summarise_take(take_path, out_dir, config=None, *, resume: bool = False, pro
 
     Returns a summary dict: ``status`` ("ok" or "partial"), ``message``, ``counts`` per
     frame status, ``frames``, ``resumed_frames`` (frames taken from the checkpoint),
-    ``outputs``.  Raises :class:`MocapError` for a take that cannot be opened at all.
+    ``chunk_frames``, ``outputs``.  Raises :class:`MocapError` for a take that cannot be opened at all.
     ``checkpoint=False`` keeps the per-frame results in memory only (no resume).
     """
     from .config import load_config
@@ -186,6 +187,7 @@ def summarise_take(take_path, out_dir, config=None, *, resume: bool = False, pro
     finally:
         prep.take.close()
     summary["resumed_frames"] = resumed
+    summary["chunk_frames"] = int(chunk_frames)
     return summary
 
 
@@ -355,7 +357,9 @@ def run_batch(takes, out_dir, task: Callable | None = None, *, config=None, sche
     fan_out : bool
         Default task only: one task per chunk of ``chunk_frames`` frames, not per take.
     chunk_frames : int
-        Frames per checkpoint chunk (and per fan-out task).
+        Frames per checkpoint chunk (and per fan-out task), also of the default task
+        without fan-out (the bottom-up warm start restarts at each chunk, so the chunking
+        is part of the result).
     progress : bool
         A progress bar over takes.
 
@@ -382,7 +386,10 @@ def run_batch(takes, out_dir, task: Callable | None = None, *, config=None, sche
     if fan_out and task not in (None, summarise_take):
         raise BatchError("fan_out works with the default task only (per-frame stages)")
     cfg = config or load_config()
-    task = task or summarise_take
+    if task is None or task is summarise_take:
+        # the default task checkpoints (and restarts its bottom-up warm start) every
+        # chunk_frames frames, per take as in a fan-out or serial run of the same chunks
+        task = functools.partial(summarise_take, chunk_frames=int(chunk_frames))
     out_root = Path(out_dir)
     out_root.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

@@ -76,6 +76,8 @@ def test_batch_survives_a_killed_worker(takes, cfg, serial, tmp_path):
     assert any(str(k).startswith("take-") for k in state["killed"][1])  # it was running a take
     assert rep.ok, rep.summary()
     assert [Path(o.take).name for o in rep.outcomes] == [t.name for t in takes]
+    # the tasks chunk (and restart the bottom-up warm start) as asked, like the serial run
+    assert [o.summary.get("chunk_frames") for o in rep.outcomes] == [4] * len(takes)
     for t in takes:
         assert (tmp_path / t.name / "frames.json").read_bytes() == serial[t.name]
         assert not (tmp_path / t.name / ".checkpoint").exists()
