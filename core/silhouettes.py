@@ -23,8 +23,8 @@ it robust to what real takes contain:
 * **Global brightness changes** (auto-exposure, flicker): a gain per frame, the mode of
   the luminance ratio image / background on a sparse grid of pixels, is compensated
   before the tests.
-* **Halo** (optional, ``refine_window_px``): a pixel that only a windowed test marked
-  stays only if its colour is as near a foreground interior around it as the background.
+* **Halo**: a pixel that only a windowed test marked stays only if its colour is as near
+  a foreground interior around it as the background (``refine_window_px``).
 * **Clean-up**: a closing, small holes filled where they differ from the background
   (a real gap between the legs shows the background and stays open), the largest
   component and every component above a fraction of its area kept, specks dropped.
@@ -134,10 +134,7 @@ class SilhouetteConfig:
         the background's.  The windowed tests fire up to a window beyond an object's
         outline and over blur and shadows next to it (a ragged halo on real footage); a
         garment that resembles the background still resembles itself.  0 or 1 turns it
-        off.  Default 0 (off): 15 raises the model-silhouette IoU on the Pose2Sim demo
-        from 0.549 to 0.571, but with it on, the batch test of a killed worker finds one
-        frame's result differing from the serial run's (an unexplained difference of
-        the bottom-up warm start after a retry), so it is not the default yet.
+        off.  Default 15.
     compensate_gain : bool
         Estimate and remove a global brightness gain per frame.  Default True.
     max_gain : float
@@ -183,7 +180,7 @@ class SilhouetteConfig:
     window_threshold: float = 3.0
     texture_threshold: float = 1.3
     texture_floor: float = 0.012
-    refine_window_px: int = 0
+    refine_window_px: int = 15
     compensate_gain: bool = True
     max_gain: float = 1.5
     local_gain: str = "auto"

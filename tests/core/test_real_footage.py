@@ -119,14 +119,11 @@ def test_trial2_runs_and_keeps_a_subject(trial2):
 SECOND_HEAD_CAM02 = (40, 120, 320, 420)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known failure with the default silhouettes: the subject's voxels that project onto "
-    "the second person's head in cam02 are 4-camera phantom volume (0.5-0.9 m from her own "
-    "voxels, 0.9-1.3 m high, behind her head as cam02 sees it), consistent with all four "
-    "masks' halo; [silhouettes] refine_window_px = 15 removes it (cover 0.62 -> 0.00). "
-    "Drop this mark when that refinement is the default"))
 def test_trial2_subject_excludes_the_second_person(trial2):
-    """The subject's hull does not reach the second person's head in cam02."""
+    """The subject's hull does not reach the second person's head in cam02.  (With the
+    masks' halo, before the windowed tests' boundary refinement, 4-camera phantom volume
+    0.5-0.9 m from her own voxels, 0.9-1.3 m high and behind her head as cam02 sees it,
+    was consistent with all four masks and projected onto her head: cover 0.62.)"""
     rig, vol, est, frames = trial2
     f, masks, hull, sel = frames[-1]
     x0, x1, y0, y1 = SECOND_HEAD_CAM02
