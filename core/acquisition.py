@@ -1408,7 +1408,8 @@ def fit_voxel_model(model: BodyModel, results: Sequence, poses: list[Pose],
             errs.append(e)
         poses = new_poses
         if config.voxel_joints:
-            model = _fit_offsets_to_voxels(model, frames, poses, off_l, config.symmetric, relax=config.voxel_joint_relax,
+            model = _fit_offsets_to_voxels(model, frames, poses, off_l, config.symmetric,
+                                           relax=config.voxel_joint_relax,
                                            fit_shoulders=config.fit_shoulders, zone=zone, robust_m=rob,
                                            q_ref=q_skel, max_move_m=config.voxel_joint_max_move_m)
         model = _fit_shapes(model, frames, poses, off_l, init=False, ref=ref, zone=zone, robust_m=rob,

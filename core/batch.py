@@ -187,7 +187,7 @@ def summarise_take(take_path, out_dir, config=None, *, resume: bool = False, pro
     finally:
         prep.take.close()
     summary["resumed_frames"] = resumed
-    summary["chunk_frames"] = int(chunk_frames)
+    summary["chunk_frames"] = int(ckpt.chunk_frames)
     return summary
 
 
