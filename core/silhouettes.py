@@ -998,8 +998,8 @@ def _refine_windowed(im: np.ndarray, out: np.ndarray, fg: np.ndarray, mean: np.n
     disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
     # only pixels with some of the mask's interior in their box can go (scattered specks
     # far from it stay, for the clean-up to drop): they bound the work
-    near = cv2.dilate(cv2.erode(out, disc, borderType=cv2.BORDER_CONSTANT, borderValue=0),
-                      cv2.getStructuringElement(cv2.MORPH_RECT, (box_px, box_px)))
+    inner = cv2.erode(out, disc, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    near = cv2.dilate(inner, cv2.getStructuringElement(cv2.MORPH_RECT, (box_px, box_px)))
     nz = cv2.findNonZero(win & near)  # (N, 1, 2) x, y in row-major order
     if nz is None:
         return out
@@ -1021,8 +1021,11 @@ def _refine_windowed(im: np.ndarray, out: np.ndarray, fg: np.ndarray, mean: np.n
     d_bg = (d_bg * d_bg).sum(axis=1)
     im_s = im[sub]
     keep = np.zeros(ys.size, bool)
-    for whole, region in ((True, out[sub]), (False, win[sub])):
-        interior = cv2.erode(region, disc, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    # the whole mask's interior is the erosion above (the box reaches r < r + 2 pixels
+    # past the pixels, so the cut's own border never matters); the windowed-only one here
+    interiors = (np.ascontiguousarray(inner[sub]),
+                 cv2.erode(win[sub], disc, borderType=cv2.BORDER_CONSTANT, borderValue=0))
+    for whole, interior in zip((True, False), interiors):
         ic = cv2.integral(interior).reshape(-1)                                  # (hb+1)(wb+1)
         ii = cv2.integral(cv2.bitwise_and(im_s, im_s, mask=interior)).reshape(-1, 3)
         den = (ic[corners[0]] - ic[corners[1]] - ic[corners[2]] + ic[corners[3]]).astype(np.float32)
