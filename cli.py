@@ -9,6 +9,7 @@ Blender's ``-c`` command registration.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -96,12 +97,17 @@ def cmd_synth(args) -> int:
 
 
 def cmd_acquire(args) -> int:
-    from .core.acquisition import acquire_take
+    from .core.run import acquire_to, tqdm_progress
 
     cfg = _config(args)
-    acq = acquire_take(args.take, args.out, cfg, progress=not args.quiet)
+    acq, model_path = acquire_to(args.take, args.out, cfg,
+                                 progress=None if args.quiet else tqdm_progress(f"mocap acquire {Path(args.take).name}"))
     print(acq.summary())
-    print(f"written to {Path(args.out).resolve()}: model.json, poses.json (key frames), report/")
+    info = json.loads((Path(args.out) / "acquisition.json").read_text())
+    if info.get("refinement"):
+        print(info["refinement"]["line"])
+    names = sorted(p.name + ("/" if p.is_dir() else "") for p in Path(args.out).iterdir())
+    print(f"written to {Path(args.out).resolve()}: {', '.join(names)}")
     return 0
 
 
@@ -128,8 +134,6 @@ def cmd_run(args) -> int:
 
 
 def cmd_batch(args) -> int:
-    import json
-
     from .core.batch import run_batch, take_task
     from .core.joints_io import atomic_write_text
 

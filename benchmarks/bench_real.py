@@ -28,7 +28,10 @@ checks that need no ground truth (:mod:`mocap.core.quality`, report/quality.json
   ``_touching_frames_quality`` (the same test run again by the quality check);
 * ``real_<take>_acquisition_registered`` (bottom-up registered frames of those examined),
   ``_acquisition_default_model`` (1: too few registered, the average body at the hull's
-  stature was used), ``_stature_m``;
+  stature was used), ``_stature_m``, ``_refinement_key_frames`` (frames of the first
+  tracking pass whose silhouettes refined the average body's girths, 0: not refined,
+  :mod:`mocap.core.refinement`) and ``_girth_scale_<group>_x`` / ``_y`` (the refined x0 and
+  y0 over the average body's);
 * ``real_<take>_e2e_fps``: frames per second of the whole run (background, acquisition,
   tracking, report).
 
@@ -169,9 +172,12 @@ def _end_to_end(path, tag: str, cfg, out_dir, background_from=()) -> dict:
         f"real_{tag}_acquisition_examined": int(acq.get("frames_examined", 0)),
         f"real_{tag}_acquisition_default_model": int(acq.get("method") == "default"),
         f"real_{tag}_stature_m": float(acq.get("stature_m", float("nan"))),
+        f"real_{tag}_refinement_key_frames": len((acq.get("refinement") or {}).get("key_frames", [])),
         f"real_{tag}_e2e_fps": F / max(wall, 1e-9),
         f"real_{tag}_e2e_s": wall,
     }
+    for g, (sx, sy) in ((acq.get("refinement") or {}).get("girth_scales") or {}).items():
+        out[f"real_{tag}_girth_scale_{g}_x"], out[f"real_{tag}_girth_scale_{g}_y"] = float(sx), float(sy)
     for k, v in (q.get("iou_median") or {}).items():
         if v is not None:
             out[f"real_{tag}_iou_median_{k}"] = float(v)

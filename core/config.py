@@ -56,12 +56,14 @@ def section_types() -> dict[str, type]:
     """Section name -> dataclass, from the stage modules that own them."""
     from .acquisition import AcquisitionConfig
     from .bottomup import BottomUpConfig
+    from .refinement import RefinementConfig
     from .silhouettes import SilhouetteConfig
     from .tracking import TrackingConfig
     from .visual_hull import HullConfig
 
     return {"take": TakeConfig, "silhouettes": SilhouetteConfig, "visual_hull": HullConfig,
-            "bottom_up": BottomUpConfig, "acquisition": AcquisitionConfig, "tracking": TrackingConfig}
+            "bottom_up": BottomUpConfig, "acquisition": AcquisitionConfig,
+            "refinement": RefinementConfig, "tracking": TrackingConfig}
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,9 @@ The stages, each in its own module, in the paper's order:
 1. silhouettes and the visual hull of every frame, bottom-up segmentation of a spread of
    frames (``core.pipeline.frame_stages``);
 2. model acquisition on key frames chosen automatically among the registered ones
-   (``core.acquisition``, paper Section 3);
+   (``core.acquisition``, paper Section 3); when too few frames register (four cameras,
+   no plates) the average body at the hull's height, its girths fitted to the
+   silhouettes of a first tracking pass (``core.refinement``);
 3. tracking over the whole take, started and re-started from the bottom-up stage
    (``core.tracking``, paper Section 4);
 4. the outputs of DESIGN.md: ``model.json``, ``poses.json``, ``joints.csv``,
@@ -32,7 +34,8 @@ import numpy as np
 from .config import Config, load_config
 from .errors import MocapError
 
-__all__ = ["RunResult", "run_take", "acquire_to", "track_to", "write_tracking", "tqdm_progress", "publish"]
+__all__ = ["RunResult", "run_take", "acquire_to", "track_to", "write_tracking", "tqdm_progress", "publish",
+           "refine_default_model", "acquire_and_refine"]
 
 @dataclass
 class RunResult:
@@ -51,6 +54,8 @@ class RunResult:
         for k in ("acquisition", "tracking"):
             if k in s:
                 lines.append(f"{k}: {s[k].get('line', '')}")
+            if k == "acquisition" and (s.get(k) or {}).get("refinement"):
+                lines.append(f"refinement: {s[k]['refinement'].get('line', '')}")
         if s.get("message"):
             lines.append(f"warning: {s['message']}")
         if s.get("finish"):
@@ -122,10 +127,10 @@ class _Staged:
 
 
 def acquire_to(take_path, out_dir, config: Config | None = None, *, progress=None, prep=None):
-    """Acquire the take's body model and write ``model.json``, the key-frame poses and the
-    acquisition pictures into ``out_dir`` (atomically).  Returns (Acquisition, model path).
-    ``progress(fraction, message)`` as in :func:`run_take`."""
-    from .acquisition import acquire_prepared
+    """Acquire the take's body model (:func:`acquire_and_refine`) and write ``model.json``,
+    the key-frame poses and the acquisition pictures into ``out_dir`` (atomically).
+    Returns (Acquisition, model path).  ``progress(fraction, message)`` as in
+    :func:`run_take`."""
     from .pipeline import prepare_take
 
     cfg = config or load_config()
@@ -133,10 +138,11 @@ def acquire_to(take_path, out_dir, config: Config | None = None, *, progress=Non
     prep = prep or prepare_take(take_path, cfg)
     try:
         with _Staged(out_dir) as staging:
-            acq = acquire_prepared(prep, cfg.acquisition, progress=progress)
-            acq.write(staging)
-            (staging / "acquisition.json").write_text(json.dumps(acq.summary_dict(), indent=1, default=str))
+            acq, _, info = acquire_and_refine(prep, cfg, staging, progress)
+            (staging / "acquisition.json").write_text(json.dumps(info, indent=1, default=str))
             publish(staging, Path(out_dir))
+        if progress is not None:
+            progress(1.0, "done")
     finally:
         if own:
             prep.take.close()
@@ -234,14 +240,10 @@ def run_take(take_path, out_dir, config: Config | None = None, *, model_path=Non
                 summary["acquisition"] = json.loads((acq_dir / "acquisition.json").read_text())
                 summary["acquisition"]["resumed"] = True
             else:
-                from .acquisition import acquire_prepared
-
-                acq = acquire_prepared(prep, cfg.acquisition, progress=_stage_progress(progress, 0.02, 0.35))
-                model = acq.model
                 tmp = ckpt.folder / ".acquisition.tmp"
                 shutil.rmtree(tmp, ignore_errors=True)
-                acq.write(tmp)                   # model.json, key-frame poses, report pictures
-                summary["acquisition"] = acq.summary_dict()
+                _, model, summary["acquisition"] = acquire_and_refine(prep, cfg, tmp,
+                                                                      _stage_progress(progress, 0.02, 0.35))
                 (tmp / "acquisition.json").write_text(json.dumps(summary["acquisition"], indent=1, default=str))
                 shutil.rmtree(acq_dir, ignore_errors=True)
                 os.replace(tmp, acq_dir)         # the checkpoint has the model only when complete
@@ -281,6 +283,48 @@ def run_take(take_path, out_dir, config: Config | None = None, *, model_path=Non
         ckpt.finalise()
     report(1.0, "done")
     return RunResult(out, outputs, summary, seconds)
+
+
+def acquire_and_refine(prep, cfg: Config, folder: Path, progress=None):
+    """The take's body model: the acquisition (:func:`mocap.core.acquisition.acquire_prepared`,
+    written into ``folder``: model.json, key-frame poses, report pictures), and where it
+    fell back on the average body, its girths refined (:func:`refine_default_model`;
+    ``model.json`` then holds the refined model).  Returns (Acquisition, the model, the
+    summary dict: the acquisition's, with "refinement")."""
+    from .acquisition import acquire_prepared
+
+    refine = cfg.refinement.enabled
+    acq = acquire_prepared(prep, cfg.acquisition, progress=_stage_progress(progress, 0.0, 0.8 if refine else 1.0))
+    acq.write(folder)
+    model, info = acq.model, acq.summary_dict()
+    if acq.method == "default" and refine:
+        ref = refine_default_model(prep, model, cfg, _stage_progress(progress, 0.8, 1.0))
+        model = ref.model
+        model.save_json(Path(folder) / "model.json")
+        info["refinement"] = ref.summary_dict()
+        txt = Path(folder) / "summary.txt"
+        if txt.is_file():
+            txt.write_text(txt.read_text().rstrip("\n") + "\n" + ref.message + "\n")
+    return acq, model, info
+
+
+def refine_default_model(prep, model, cfg: Config, progress=None):
+    """The average body (the acquisition's fallback) with its girths fitted to the
+    silhouettes (:func:`mocap.core.refinement.refine_from_track`) of a first tracking pass
+    over every ``[refinement] track_stride``-th frame.  Returns a
+    :class:`mocap.core.refinement.Refinement` (the model unchanged, and why, when the
+    first pass finds no pose or too few usable frames)."""
+    from .refinement import Refinement, refine_from_track
+    from .tracking import TrackingError, track
+
+    rcfg = cfg.refinement
+    frames = list(prep.frames)[::rcfg.track_stride]
+    sub = _stage_progress(progress, 0.0, 0.8)
+    try:
+        first = track(prep, model, cfg.tracking, frames=frames, progress=sub or False)
+    except TrackingError as exc:
+        return Refinement(model, model, message=f"average body kept: the first tracking pass found no pose ({exc})")
+    return refine_from_track(prep, model, first, rcfg, progress=_stage_progress(progress, 0.8, 1.0))
 
 
 def _track_chunked(prep, model, cfg, ckpt, progress):
