@@ -34,10 +34,12 @@ from .body_model import SEGMENTS, BodyModel, Pose
 from .errors import ConfigError
 
 __all__ = ["RefinementConfig", "Refinement", "WidthSamples", "choose_key_frames", "silhouette_widths",
-           "fit_girth_scales", "refine_girths", "refine_from_track"]
+           "fit_girth_scales", "refine_girths", "refine_from_track", "scale_girths"]
 
 #: segment groups whose girths are refined (one scale pair per group: the subject's left
-#: and right limbs alike); the head, hands and feet keep the average body's
+#: and right limbs alike); the neck, head, hands and feet keep the average body's (on
+#: Demo_SinglePerson adding the head and feet gained 0.003-0.008 IoU at fixed poses, less
+#: than the track-to-track spread end to end)
 GROUPS: dict[str, tuple[int, ...]] = {
     "trunk": (0,), "upper_arm": (3, 6), "forearm": (4, 7), "thigh": (9, 12), "shank": (10, 13)}
 
@@ -61,7 +63,8 @@ class RefinementConfig:
     min_confidence: float = 0.4
     #: points measured along each segment's axis (between 20 % and 80 % of its length)
     samples_per_segment: int = 7
-    #: a half-width is searched this many times the model's half-width out from the axis
+    #: a silhouette's edge is searched this many model radii out from the axis, and its
+    #: half-width may be at most this many times the model's
     search_factor: float = 2.5
     #: robust fit: scale of the soft-L1 loss, pixels of half-width
     loss_px: float = 2.0
@@ -171,7 +174,7 @@ def silhouette_widths(model: BodyModel, pose: Pose, camera, mask, config: Refine
     own segment in the render, the silhouette covers it, and from there to the
     silhouette's edge the render shows only that segment or nothing (no other part of
     the model lies in between: the measure is this segment's, not an arm's beside the
-    trunk), and the edge lies within ``search_factor`` model half-widths."""
+    trunk), and the silhouette's half-width is at most ``search_factor`` times the model's."""
     from .render import rasterize
 
     segs = list(segments if segments is not None else sorted(i for g in GROUPS.values() for i in g))
@@ -207,16 +210,15 @@ def silhouette_widths(model: BodyModel, pose: Pose, camera, mask, config: Refine
         r_px = fx * max(sh[i, 0], sh[i, 1]) / np.maximum(camera.depth(A), 0.1)
         steps = int(np.ceil(config.search_factor * r_px.max())) + 3
         for side in (1.0, -1.0):
-            n = side * nrm
-            lv = _walk(lab, a, n, steps)
-            sv = _walk(S.astype(np.int64), a, n, steps)
+            lv = _walk(lab, a, side * nrm, steps)
+            sv = _walk(S.astype(np.int64), a, side * nrm, steps)
             dm = _first(lv != i)                            # the model's own edge
             ds = _first(sv != 1)                            # the silhouette's edge
-            other = (lv != i) & (lv != -1)                  # another segment (or off-image)
-            first_other = _first(other)
+            first_other = _first((lv != i) & (lv != -1))    # another segment (or off-image)
+            # an axis a little off the silhouette's middle (the tracked pose is not exact)
+            # moves one edge nearer and the other farther: both sides count alike
             ok = ((lv[:, 0] == i) & (sv[:, 0] == 1) & (dm < steps) & (ds < steps - 1)
-                  & (first_other >= np.maximum(ds, dm) + 1)
-                  & (ds <= config.search_factor * dm))
+                  & (first_other >= np.maximum(ds, dm) + 1) & (ds <= config.search_factor * dm))
             if ok.any():
                 parts.append(WidthSamples(np.full(int(ok.sum()), i, np.int64), dm[ok].astype(np.float64),
                                           ds[ok].astype(np.float64), ml[ok, 0], ml[ok, 1]))
@@ -264,7 +266,9 @@ def fit_girth_scales(model: BodyModel, samples: WidthSamples, config: Refinement
     return scales, counts
 
 
-def _scaled(model: BodyModel, scales: dict) -> BodyModel:
+def scale_girths(model: BodyModel, scales: dict) -> BodyModel:
+    """``model`` with the radii x0, y0 of each group of :data:`GROUPS` in ``scales``
+    ({group: (sx, sy)}) multiplied by its scales."""
     sh = model.shape_array
     for g, (sx, sy) in scales.items():
         for i in GROUPS[g]:
@@ -288,12 +292,12 @@ def refine_girths(model: BodyModel, poses, rig, masks_per_frame, config: Refinem
                 if m is not None and np.any(m):
                     parts.append(silhouette_widths(model, pose, cam, m, config))
         scales, counts = fit_girth_scales(model, WidthSamples.concat(parts), config)
-        model = _scaled(model, scales)
+        model = scale_girths(model, scales)
         total = {g: (total[g][0] * scales[g][0], total[g][1] * scales[g][1]) for g in GROUPS}
     lo, hi = config.min_scale, config.max_scale
     clipped = {g: (float(np.clip(a, lo, hi)), float(np.clip(b, lo, hi))) for g, (a, b) in total.items()}
     if clipped != total:                   # the rounds' product stays within the bounds too
-        model = _scaled(model, {g: (clipped[g][0] / total[g][0], clipped[g][1] / total[g][1]) for g in GROUPS})
+        model = scale_girths(model, {g: (clipped[g][0] / total[g][0], clipped[g][1] / total[g][1]) for g in GROUPS})
     return model, clipped, counts
 
 
