@@ -41,7 +41,8 @@ demo-real: $(STAMP)
 	$(VPY) -m sample_scenes.pose2sim_demo build/cache/pose2sim
 	$(VENV)/bin/mocap demo $(P2S)/Demo_SinglePerson --out out/demo_real --set take.image_scale=0.5
 	@# 4 cameras and no plates: bottom-up registers too few frames to acquire the model, so
-	@# these runs accept the average body at the measured height (their summaries say so)
+	@# these runs accept the average body at the measured height, its girths fitted to the
+	@# silhouettes of a first tracking pass (their summaries say so)
 	$(VENV)/bin/mocap run $(P2S)/Demo_SinglePerson --out out/demo_real/run_single \
 		--set take.image_scale=0.5 --set acquisition.fallback_default_model=true
 	$(VENV)/bin/mocap run $(P2S)/Demo_Batch/Trial_2 --out out/demo_real/run_trial2 \
