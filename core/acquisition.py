@@ -59,6 +59,15 @@ Voxels inside the model keep the plain residual (the model must not leave the hu
 weak pull (``aspect_weight``) towards the average body's cross-section shape decides
 the directions that no silhouette bounds, and the boundary voxels' depth under the
 surface is half a voxel less the carving's silhouette growth (``tolerance_px`` pixels).
+A limb's tight voxels are fitted along the normal of the silhouette plane that bounds
+them (``tangent_planes``, :func:`_tight_planes`): a few cameras' planes cut the limb's
+cross-section into a polygon whose corners lie outside it, so the distance along the
+voxel's own direction overestimates the radii (most where few cameras bound a limb,
+e.g. an upper arm's depth).  The depth of a boundary voxel's centre under the surface
+is half a voxel times the largest grid-axis component of the surface normal
+(``depth_from_normal``, :func:`_voxel_depths`; half a voxel holds only under a face of
+the grid).  With ``floor_ankles`` the model's soles lie the anthropometric ankle height
+below its ankles, as far as the key-frame ankles were put above the floor.
 """
 from __future__ import annotations
 
@@ -69,7 +78,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .body_model import (ANTHROPOMETRIC_RATIOS as _AR, JOINTS, PARENTS, SEGMENTS, BodyModel, Pose,
-                         matrix_to_rotvec, rotvec_to_matrix)
+                         SuperQuadric, matrix_to_rotvec, rotvec_to_matrix)
 from .eigenspace import blas_limit
 from .errors import ConfigError, MocapError
 
@@ -408,7 +417,8 @@ class AcquisitionConfig:
     bone_outlier_frac: float = 0.15
     #: ankles of flat feet on the floor (heel down: some floor contact behind the ankle)
     #: at the anthropometric ankle height above it (the visual hull swells above the
-    #: feet and lifts the bottom-up ankles; a raised heel lifts the ankle for real)
+    #: feet and lifts the bottom-up ankles; a raised heel lifts the ankle for real), and
+    #: the model's soles that far below its ankles (fit_voxel_model's ``foot_height_m``)
     floor_ankles: bool = True
     #: fit the shoulder joints' positions in the trunk (false: keep the anthropometric
     #: prior at the subject's stature; bottom-up places shoulders too far out along the arm)
@@ -450,6 +460,16 @@ class AcquisitionConfig:
     #: voxel-model fit: pull (metres of residual per unit of taper s) towards the
     #: average body's taper of each segment
     taper_weight: float = 0.002
+    #: hull loss: a limb's tight voxel's residual is its distance from the segment's axis
+    #: along the normal of the silhouette plane that bounds it, less the cross-section's
+    #: extent that way (false: along the voxel's own direction, which overestimates the
+    #: radii at the corners of the polygon that a few cameras' planes make around a limb)
+    tangent_planes: bool = True
+    #: boundary voxel centres lie surface_offset_voxels x the largest component (along the
+    #: grid's axes) of the surface's normal inside it (a voxel has an empty face neighbour
+    #: where its centre is less than that deep); false: surface_offset_voxels everywhere,
+    #: which holds only under faces of the grid (0.29 voxel under a diagonal plane)
+    depth_from_normal: bool = True
     #: acquire_take: run bottom-up on every n-th frame of the take
     frame_stride: int = 2
     #: acquire_take: examine at most this many frames (0 = all)
@@ -990,6 +1010,10 @@ class _FrameVox:
     centres: np.ndarray | None = None  # (C, 3) camera centres, metres
     wout: np.ndarray | None = None     # (N,) weight of the residual where outside the model
     growth: float = 0.0                # metres the hull's silhouettes were grown by (mean)
+    depth: np.ndarray | None = None    # (N,) metres each voxel's centre lies inside the
+    #                                    surface (:func:`_voxel_depths`; None: the fit's offset_m)
+    normal: np.ndarray | None = None   # (N, 3) world normal of the silhouette plane that
+    #                                    bounds a tight voxel (:func:`_tight_planes`), NaN elsewhere
 
 
 def _frame_vox(result, max_points: int = 1500, seed: int = 0, view=None) -> _FrameVox:
@@ -1055,17 +1079,22 @@ def silhouette_edges(centres: np.ndarray, voxel_size: float, rig, masks,
     return out
 
 
-def _tight(model: BodyModel, pose: Pose, fv: _FrameVox, cos_min: float) -> np.ndarray:
-    """(N,) bool: boundary voxels where a camera's silhouette edge bounds the body in the
-    voxel's direction from its segment's axis (the hull is tight there).
+def _tight_planes(model: BodyModel, pose: Pose, fv: _FrameVox,
+                  cos_min: float) -> tuple[np.ndarray, np.ndarray]:
+    """(tight (N,) bool, normal (N, 3)): :func:`_tight`, and for a tight voxel the unit
+    normal n_c (world) of the silhouette plane that bounds it (of the camera whose n_c is
+    nearest the voxel's direction from the axis; NaN where not tight).
 
-    A camera's silhouette bounds a limb's cross-section only across the limb's image,
-    in the direction n_c = axis x (voxel - camera centre): a horizontal arm seen by a ring
-    of cameras at its height is bounded up and down but hardly front to back.  Where the
-    voxel's direction from the axis is within acos(cos_min) of n_c for a camera whose
-    silhouette edge the voxel lies on, the hull's surface is the body's."""
+    The hull's surface there is a plane through the camera centre tangent to the limb
+    (for a limb that is locally a cylinder, the plane holds the axis and the viewing ray:
+    its normal is n_c), so the voxel's distance from the axis along n_c, not along its own
+    direction, is the body's extent in that direction: a few cameras' planes make a polygon
+    around the limb's cross-section, whose corners lie outside the ellipse (by 1/cos of
+    the angle between the voxel's direction and the plane's normal).  Without views
+    (exact voxels) every voxel is tight, with no plane."""
+    n_vox = len(fv.P)
     if fv.edge is None or fv.centres is None:
-        return np.ones(len(fv.P), dtype=bool)
+        return np.ones(n_vox, dtype=bool), np.full((n_vox, 3), np.nan)
     T = model.forward_kinematics(pose)
     a = T[fv.seg, :3, 2]
     d = fv.P - T[fv.seg, :3, 3]
@@ -1075,7 +1104,85 @@ def _tight(model: BodyModel, pose: Pose, fv: _FrameVox, cos_min: float) -> np.nd
     nc = np.cross(a[:, None, :], v)
     nc /= np.maximum(np.linalg.norm(nc, axis=2, keepdims=True), 1e-12)
     cos = np.abs(np.einsum("nk,nck->nc", n, nc))
-    return np.any(fv.edge & (cos >= cos_min), axis=1)
+    ok = fv.edge & (cos >= cos_min)
+    tight = np.any(ok, axis=1)
+    best = np.argmax(np.where(ok, cos, -1.0), axis=1)
+    normal = np.take_along_axis(nc, best[:, None, None], axis=1)[:, 0]
+    normal[~tight] = np.nan
+    return tight, normal
+
+
+#: segments whose tight voxels are fitted along their silhouette planes' normals: the
+#: limbs (locally cylinders, thin beside the cameras' distance); the trunk's broad, fast
+#: tapering cross-section is not bounded by planes that hold its axis
+_PLANE_SEGS = frozenset(_S[n] for n in ("r_upper_arm", "r_forearm", "l_upper_arm", "l_forearm",
+                                        "r_thigh", "r_shank", "l_thigh", "l_shank"))
+
+
+def _plane_normals(model: BodyModel, frames: list[_FrameVox], poses: list[Pose]) -> np.ndarray:
+    """(N, 2) unit xy components, in their segments' frames, of the tight voxels' plane
+    normals (``_FrameVox.normal``) of all key frames together; NaN where none."""
+    out = []
+    for fv, pose in zip(frames, poses):
+        if fv.normal is None:
+            out.append(np.full((len(fv.P), 2), np.nan))
+            continue
+        R = model.forward_kinematics(pose)[fv.seg, :3, :3]
+        nl = np.einsum("nji,nj->ni", R, fv.normal)[:, :2]
+        nl /= np.maximum(np.linalg.norm(nl, axis=1, keepdims=True), 1e-12)
+        out.append(nl)
+    return np.concatenate(out)
+
+
+def _plane_residuals(local: np.ndarray, params: np.ndarray, normal: np.ndarray,
+                     offset_m: float = 0.0) -> np.ndarray:
+    """Residuals of points (N, 3) in their segment's frame against the super-quadric's
+    cross-section at their height, along the plane normals (N, 2) (unit, in the
+    segment's xy): distance of the point's tangent plane from the axis, less the support
+    of the ellipse (a x0, a y0) in that direction; :func:`radial_residuals` where the
+    normal is NaN."""
+    r = radial_residuals(local, params, offset_m)
+    has = np.isfinite(normal[:, 0])
+    if not has.any():
+        return r
+    P = np.broadcast_to(np.asarray(params, dtype=np.float64).reshape(-1, 5), (len(local), 5))
+    L, Pn, nn = local[has], P[has], normal[has]
+    a = _profile_a(L[:, 2], Pn[:, 2], Pn[:, 3], Pn[:, 4])
+    h = a * np.hypot(Pn[:, 0] * nn[:, 0], Pn[:, 1] * nn[:, 1])
+    r = r.copy()
+    o = np.asarray(offset_m)[has] if np.ndim(offset_m) else offset_m
+    r[has] = np.abs(L[:, 0] * nn[:, 0] + L[:, 1] * nn[:, 1]) + o - h
+    return r
+
+
+def _tight(model: BodyModel, pose: Pose, fv: _FrameVox, cos_min: float) -> np.ndarray:
+    """(N,) bool: boundary voxels where a camera's silhouette edge bounds the body in the
+    voxel's direction from its segment's axis (the hull is tight there).
+
+    A camera's silhouette bounds a limb's cross-section only across the limb's image,
+    in the direction n_c = axis x (voxel - camera centre): a horizontal arm seen by a ring
+    of cameras at its height is bounded up and down but hardly front to back.  Where the
+    voxel's direction from the axis is within acos(cos_min) of n_c for a camera whose
+    silhouette edge the voxel lies on, the hull's surface is the body's
+    (:func:`_tight_planes` also gives that camera's plane)."""
+    return _tight_planes(model, pose, fv, cos_min)[0]
+
+
+def _voxel_depths(model: BodyModel, pose: Pose, fv: _FrameVox, half_m: float) -> np.ndarray:
+    """(N,) metres each boundary voxel's centre lies under the body's surface, on average:
+    ``half_m`` (half a voxel) times the largest component of the surface normal (taken as
+    the voxel's direction from its segment's axis) along the grid's axes.
+
+    A voxel centre at depth t under a plane of unit normal n has an empty face neighbour
+    (is a boundary voxel) where t < h max_k |n_k|; the centres are spread evenly in depth,
+    so the boundary voxels' centres lie h max_k |n_k| / 2 deep on average: half a voxel
+    under a face of the grid, 0.29 voxel under a plane along its diagonal."""
+    T = model.forward_kinematics(pose)
+    a = T[fv.seg, :3, 2]
+    d = fv.P - T[fv.seg, :3, 3]
+    n = d - a * np.sum(d * a, axis=1, keepdims=True)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    return half_m * np.abs(n).max(axis=1)
 
 
 def _local_points(T: np.ndarray, P: np.ndarray, seg: np.ndarray) -> np.ndarray:
@@ -1148,6 +1255,7 @@ def _fit_pose_to_voxels(model: BodyModel, fv: _FrameVox, pose: Pose, offset_m: f
     use = _mid_mask(loc0, fv.seg, _fit_range(model, zone))
     P, seg = fv.P[use], fv.seg[use]
     wo = None if fv.wout is None else fv.wout[use]
+    off_v = offset_m if fv.depth is None else fv.depth[use]
     prm = sh[seg]
     n_vox = max(len(P), 1)
     vw = 1.0 / math.sqrt(n_vox)
@@ -1163,7 +1271,8 @@ def _fit_pose_to_voxels(model: BodyModel, fv: _FrameVox, pose: Pose, offset_m: f
         tr, rot = X[:, :3], X[:, 3:].reshape(B, _N, 3)
         T = model.forward_kinematics_batch(tr, rot)
         loc = _local_points(T, P, seg)
-        r = radial_residuals(loc.reshape(-1, 3), np.tile(prm, (B, 1)), offset_m).reshape(B, -1)
+        r = radial_residuals(loc.reshape(-1, 3), np.tile(prm, (B, 1)),
+                             off_v if np.ndim(off_v) == 0 else np.tile(off_v, B)).reshape(B, -1)
         r = _hull_loss(r, None if wo is None else wo[None], robust_m) * vw
         parts = [r, hinge_weight * rot[:, _HINGES, 1:].reshape(B, -1) / math.sqrt(8.0),
                  0.01 * (X[:, 3:] - p0[None, 3:]) / math.sqrt(45.0)]
@@ -1175,7 +1284,7 @@ def _fit_pose_to_voxels(model: BodyModel, fv: _FrameVox, pose: Pose, offset_m: f
     p, _ = _lm(fun, p0, iterations=iterations)
     new = Pose(p[:3], p[3:].reshape(_N, 3))
     T = model.forward_kinematics(new)[None]
-    r = radial_residuals(_local_points(T, P, seg)[0], prm, offset_m)
+    r = radial_residuals(_local_points(T, P, seg)[0], prm, off_v)
     return new, float(np.sqrt(np.mean(r ** 2))) if r.size else 0.0
 
 
@@ -1218,13 +1327,14 @@ def _fit_offsets_to_voxels(model: BodyModel, frames: list[_FrameVox], poses: lis
     # the points (segment middles at the current model) of all frames together
     T0 = model.forward_kinematics_batch(tr, rot)
     rng = _fit_range(model, zone)
-    Ps, Ss, Fs, Ws = [], [], [], []
+    Ps, Ss, Fs, Ws, Ds = [], [], [], [], []
     for k, fv in enumerate(frames):
         loc = _local_points(T0[k:k + 1], fv.P, fv.seg)[0]
         m = _mid_mask(loc, fv.seg, rng)
         Ps.append(fv.P[m]); Ss.append(fv.seg[m]); Fs.append(np.full(int(m.sum()), k))
         Ws.append(np.ones(int(m.sum())) if fv.wout is None else fv.wout[m])
-    P, seg, fr = np.concatenate(Ps), np.concatenate(Ss), np.concatenate(Fs)
+        Ds.append(np.full(int(m.sum()), offset_m) if fv.depth is None else fv.depth[m])
+    P, seg, fr, dep = np.concatenate(Ps), np.concatenate(Ss), np.concatenate(Fs), np.concatenate(Ds)
     wo = np.concatenate(Ws)[None] if any(fv.wout is not None for fv in frames) else None
     if len(P) < 50:
         return model
@@ -1251,7 +1361,7 @@ def _fit_offsets_to_voxels(model: BodyModel, frames: list[_FrameVox], poses: lis
         z0[:, 0] += offs[:, _S["neck"], 2] - off_cur[_S["neck"], 2]
         prm = np.repeat(sh[None, seg], B, axis=0)
         prm[:, :, 2] = z0[:, seg]
-        r = radial_residuals(loc.reshape(-1, 3), prm.reshape(-1, 5), offset_m).reshape(B, -1)
+        r = radial_residuals(loc.reshape(-1, 3), prm.reshape(-1, 5), np.tile(dep, B)).reshape(B, -1)
         r = _hull_loss(r, wo, robust_m) * vw
         return np.concatenate([r, pw[None] * (Q - q0[None])], axis=1)
 
@@ -1280,18 +1390,22 @@ def _segment_locals(model, frames: list[_FrameVox], poses: list[Pose], weights: 
 def _fit_shapes(model: BodyModel, frames, poses, offset_m: float, init: bool,
                 ref: np.ndarray | None = None, outside_weight: float = 1.0,
                 zone: float = 0.0, aspect_weight: float = 0.0, robust_m: float = 0.0,
-                taper_weight: float = 0.002) -> BodyModel:
+                taper_weight: float = 0.002, planes: bool = False) -> BodyModel:
     """Super-quadric x0, y0 and taper s of every segment that minimise the voxel-model
     error over all key frames (poses fixed); the end segments' (head, hands, feet)
     lengths z0 from their voxels' extent.  With ``init``: the closed-form start (radii
     from the mean squared coordinates over the segment's middle).  ``outside_weight``
     scales the residuals of voxels outside the super-quadric (1: symmetric)."""
     local, seg, wo = _segment_locals(model, frames, poses, weights=True)
+    nrm = _plane_normals(model, frames, poses) if planes else np.full((len(local), 2), np.nan)
+    dep = np.concatenate([np.full(len(fv.P), offset_m) if fv.depth is None else fv.depth for fv in frames])
     sh = model.shape_array
     rng = _fit_range(model, zone)
     for i in range(_N):
         loc = local[seg == i]
         woi = wo[seg == i]
+        nri = nrm[seg == i] if i in _PLANE_SEGS else np.full((int(np.sum(seg == i)), 2), np.nan)
+        dpi = dep[seg == i]
         if len(loc) < 20:
             continue
         x0, y0, z0, d, s = sh[i]
@@ -1306,13 +1420,15 @@ def _fit_shapes(model: BodyModel, frames, poses, offset_m: float, init: bool,
         m = (loc[:, 2] > lo) & (loc[:, 2] < hi)
         q = loc[m]
         wq = outside_weight * woi[m]
+        nq = nri[m]
+        dq = dpi[m]
         if len(q) < 12:
             sh[i, 2] = z0
             continue
         if init:
             a = _profile_a(q[:, 2], z0, d, s)
             ok = a > 0.3
-            rho = np.hypot(q[:, 0], q[:, 1]) + offset_m
+            rho = np.hypot(q[:, 0], q[:, 1]) + dq
             c = q[:, :2] * (rho / np.maximum(np.hypot(q[:, 0], q[:, 1]), 1e-9))[:, None]
             # on an ellipse with semi-axes a x0, a y0 sampled evenly in angle,
             # mean (x / a)^2 = x0^2 / 2
@@ -1324,7 +1440,7 @@ def _fit_shapes(model: BodyModel, frames, poses, offset_m: float, init: bool,
             out = []
             for x in X:
                 prm = np.array([x[0], x[1], z0c, dc, x[2]])
-                out.append(_hull_loss(radial_residuals(q, prm, offset_m), wq, robust_m))
+                out.append(_hull_loss(_plane_residuals(q, prm, nq, dq), wq, robust_m))
             R = np.stack(out) / math.sqrt(len(q))
             # a pull towards the average body's taper: the hull's cross-sections near the
             # ends of a limb hold phantom volume (crooks, the other leg, the foot), which a
@@ -1357,9 +1473,23 @@ def _fit_shapes(model: BodyModel, frames, poses, offset_m: float, init: bool,
     return model.with_shape_array(sh)
 
 
+def _with_foot_height(model: BodyModel, height_m: float | None) -> BodyModel:
+    """``model`` with each foot's vertical half-height y0 set so that its sole lies
+    ``height_m`` below the ankle at rest (None: unchanged)."""
+    if height_m is None:
+        return model
+    sh = model.shape_array
+    for name in ("r_foot", "l_foot"):
+        i = _S[name]
+        unit = model.segments[i].shape
+        mp = SuperQuadric(1.0, 1.0, unit.z0, unit.d, unit.s).max_profile
+        sh[i, 1] = float(height_m) / mp
+    return model.with_shape_array(sh)
+
+
 def fit_voxel_model(model: BodyModel, results: Sequence, poses: list[Pose],
                     config: AcquisitionConfig = AcquisitionConfig(), *, progress=None,
-                    views: Sequence | None = None):
+                    views: Sequence | None = None, foot_height_m: float | None = None):
     """Initial super-quadrics from the registered voxels, then the pose <-> shape loop
     (paper Figure 10).
 
@@ -1372,6 +1502,13 @@ def fit_voxel_model(model: BodyModel, results: Sequence, poses: list[Pose],
     bounds the body in the voxel's direction (:func:`_tight`).  The joint locations move
     at most ``config.voxel_joint_max_move_m`` from the skeleton model's.
 
+    ``foot_height_m``: the soles' depth below the ankles (metres), or None (the feet's
+    vertical radii fitted to the voxels).  :func:`acquire` passes the ankle height at
+    which ``config.floor_ankles`` put the key-frame ankles above the floor: the hull
+    says little about a foot's height (the floor below, the swelling between shin and
+    toes above it), and a sole less deep than that would leave the fitted body standing
+    above the floor, its stature short by the difference.
+
     Returns (model, poses, rms residual metres, history, the model of the initial
     super-quadric estimate)."""
     h = float(results[0].voxels.voxel_size)
@@ -1382,8 +1519,8 @@ def fit_voxel_model(model: BodyModel, results: Sequence, poses: list[Pose],
         fv.seg = _assign_segments(model, pose, fv.P, fv.chain)
     ref = model.shape_array           # the average body of the skeleton stage's stature
     zone = config.joint_zone
-    model = _fit_shapes(model, frames, poses, off, init=True, ref=ref, zone=zone,
-                        taper_weight=config.taper_weight)
+    model = _with_foot_height(_fit_shapes(model, frames, poses, off, init=True, ref=ref, zone=zone,
+                                          taper_weight=config.taper_weight), foot_height_m)
     initial = model
     history = []
     rms_prev = math.inf
@@ -1400,8 +1537,11 @@ def fit_voxel_model(model: BodyModel, results: Sequence, poses: list[Pose],
         new_poses, errs = [], []
         for fv, pose, J in zip(frames, poses, joints):
             fv.seg = _assign_segments(model, pose, fv.P, fv.chain)
+            if config.depth_from_normal:
+                fv.depth = _voxel_depths(model, pose, fv, off) - (grow if hull else 0.0)
             if hull:
-                fv.wout = np.where(_tight(model, pose, fv, cos_min), 1.0, config.outside_weight)
+                tight, fv.normal = _tight_planes(model, pose, fv, cos_min)
+                fv.wout = np.where(tight, 1.0, config.outside_weight)
             p, e = _fit_pose_to_voxels(model, fv, pose, off_l, J,
                                        joint_weight=0.1 if it == 0 else 0.02, zone=zone, robust_m=rob)
             new_poses.append(p)
@@ -1414,7 +1554,8 @@ def fit_voxel_model(model: BodyModel, results: Sequence, poses: list[Pose],
                                            q_ref=q_skel, max_move_m=config.voxel_joint_max_move_m)
         model = _fit_shapes(model, frames, poses, off_l, init=False, ref=ref, zone=zone, robust_m=rob,
                             aspect_weight=config.aspect_weight if hull else 0.0,
-                            taper_weight=config.taper_weight)
+                            taper_weight=config.taper_weight, planes=hull and config.tangent_planes)
+        model = _with_foot_height(model, foot_height_m)
         # residual of the final model over the segments' middles
         local, seg = _segment_locals(model, frames, poses)
         sh = model.shape_array
@@ -1564,7 +1705,10 @@ def _acquire(results, config, progress, frame_numbers, views=None) -> Acquisitio
         for name, how in methods.items():
             if how == "ratio" and name in ("r_elbow", "l_elbow", "r_knee", "l_knee"):
                 J[k, _J[name]] = np.nan
+    foot_h = None
     if config.floor_ankles:
+        # the soles lie as far below the ankles as the ankles were put above the floor
+        foot_h = _AR["ankle_height"] * stature_from_limbs(J)
         J = _ankles_from_floor(J, kres)
     model, poses, skel_rms, H0, hist_s, keep = fit_skeleton_model(J, config, progress=progress)
     if not keep.all():
@@ -1577,7 +1721,7 @@ def _acquire(results, config, progress, frame_numbers, views=None) -> Acquisitio
     if kviews is not None and any(v is None for v in kviews):
         kviews = None
     model, poses, rms, hist_v, initial = fit_voxel_model(model, kres, poses, config, progress=progress,
-                                                         views=kviews)
+                                                         views=kviews, foot_height_m=foot_h)
     return Acquisition(model=model, key_frames=keys, poses=poses, stature_m=model.stature,
                        stature_estimate_m=H0, skeleton_residual_m=skel_rms, residual_m=rms,
                        rejected=rejected, n_frames=len(results),

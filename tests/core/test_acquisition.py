@@ -149,9 +149,16 @@ def test_commit_dir_replaces_only_what_it_writes(tmp_path):
     assert sorted(p.name for p in (out / "report").iterdir()) == ["new.png"]
 
 
-def test_acquire_from_synthetic_voxels_recovers_the_body():
+def test_acquire_from_synthetic_voxels_recovers_the_body(monkeypatch):
     """Key poses of a subject whose proportions differ from the average (long forearms,
     short thighs, heavier build), voxelised at 2 cm, through bottom-up and acquisition."""
+    seen = {}
+    fit = A.fit_voxel_model
+
+    def spy(*args, **kw):
+        seen.update(kw)
+        return fit(*args, **kw)
+    monkeypatch.setattr(A, "fit_voxel_model", spy)
     true = default_model(1.66, 1.15)
     o = true.offset_array.copy()
     o[[4, 7], 2] *= 1.05          # upper arms (elbow offsets)
@@ -176,6 +183,13 @@ def test_acquire_from_synthetic_voxels_recovers_the_body():
     assert np.median(err) < 3.0 and err.mean() < 6.0
     assert acq.residual_m < 0.012
     assert "key frames used" in acq.summary()
+    # floor_ankles: the soles lie the ankle height (of the limbs' stature) below the ankles
+    from mocap.core.body_model import ANTHROPOMETRIC_RATIOS, JOINTS
+    h = seen["foot_height_m"]
+    assert h == pytest.approx(ANTHROPOMETRIC_RATIOS["ankle_height"] * true.stature, rel=0.05)
+    _, bot = acq.model._rest_extents()
+    ankle = acq.model.joints(Pose.zero())[JOINTS.index("r_ankle"), 2]
+    assert ankle - bot[11] == pytest.approx(h, abs=1e-9)
 
 
 def test_fallback_is_the_average_body_at_the_hull_height_and_says_so(tmp_path):
@@ -366,3 +380,117 @@ def test_taper_pull_is_anchored_to_the_average_body_and_does_not_drift():
     assert s_d[-1] > s_d[0] + 0.1                            # the old pull drifts
     assert np.all(np.abs(anchored[:2] / ref[i, :2] - 1) < 0.12), anchored
     assert np.all(anchored[:2] > drifting[:2] + 0.001), (anchored, drifting)
+
+
+def test_tangent_planes_fit_the_limb_inside_the_hulls_polygon():
+    """Four cameras around a vertical thigh carve its cross-section into the octagon of
+    their silhouette planes, which touches the ellipse only at the middle of its sides.
+    Fitted along each voxel's own direction the corners make the radii too large; along
+    the normals of the planes that bound the voxels (``tangent_planes``) the fit finds the
+    true radii."""
+    model = default_model(1.75)
+    pose = model.standing_pose()
+    i = 9                                                    # r_thigh
+    x0, y0, z0, d, s = model.shape_array[i]
+    T = model.forward_kinematics(pose)[i]
+    zs = np.linspace(0.25, 0.75, 12) * z0
+    phis = np.radians(np.arange(0, 360, 45))                 # the 8 planes' normals
+    loc, nrm = [], []
+    for z in zs:
+        a = float(A._profile_a(np.array([z]), z0, d, s)[0])
+        n = np.stack([np.cos(phis), np.sin(phis)], axis=1)
+        hgt = a * np.hypot(x0 * n[:, 0], y0 * n[:, 1])       # each plane's distance
+        for k in range(8):
+            # the octagon's side k: from its corner with side k-1 to that with side k+1
+            def corner(j, m):
+                M = np.stack([n[j], n[m]])
+                return np.linalg.solve(M, [hgt[j], hgt[m]])
+            c0, c1 = corner(k, (k - 1) % 8), corner(k, (k + 1) % 8)
+            for t in np.linspace(0.0, 1.0, 9):
+                p = (1 - t) * c0 + t * c1
+                loc.append([p[0], p[1], z])
+                nrm.append([n[k, 0], n[k, 1], 0.0])
+    loc, nrm = np.array(loc), np.array(nrm)
+    P = loc @ T[:3, :3].T + T[:3, 3]
+    fv = A._FrameVox(P, np.full(len(P), 4), np.full(len(P), i), normal=nrm @ T[:3, :3].T)
+    ref = model.shape_array
+    start = model.with_shape_array(np.where(np.arange(15)[:, None] == i, ref * [1.1, 0.9, 1, 1, 1], ref))
+    fit = {pl: A._fit_shapes(start, [fv], [pose], 0.0, init=False, ref=ref, planes=pl).shape_array[i]
+           for pl in (False, True)}
+    assert np.all(np.abs(fit[True][:2] / ref[i, :2] - 1) < 0.01), fit[True]
+    assert np.all(fit[False][:2] / ref[i, :2] - 1 > 0.02), fit[False]
+    # the planes' residual is exact on every side of the octagon; the radial one is not
+    r_pl = A._plane_residuals(loc, ref[i], nrm[:, :2])
+    assert np.abs(r_pl).max() < 1e-9
+    assert A.radial_residuals(loc, ref[i]).max() > 0.05 * x0
+
+
+def test_tight_planes_give_the_bounding_cameras_plane():
+    """The plane of a tight voxel is that of the camera whose n_c = axis x view is nearest
+    the voxel's direction; a voxel no camera bounds gets none."""
+    model = default_model(1.75)
+    pose = model.standing_pose()
+    i = 9
+    T = model.forward_kinematics(pose)
+    a, c = T[i, :3, 2], T[i, :3, 3] + 0.2 * T[i, :3, 2]
+    cams = np.array([c + [0.0, -4.0, 0.0], c + [4.0, 0.0, 0.0]])   # front and side
+    # beside the thigh (+x: the front camera's plane), behind it (+y: the side camera's),
+    # at 45 deg (both planes 45 deg off), and +x on the side camera's edge only
+    P = np.array([c + [0.07, 0, 0], c + [0, 0.07, 0], c + [0.05, 0.05, 0], c + [0.07, 0, 0]])
+    edge = np.array([[True, True], [True, True], [True, True], [False, True]])
+    fv = A._FrameVox(P, np.full(4, 4), np.full(4, i), edge=edge, centres=cams)
+    tight, normal = A._tight_planes(model, pose, fv, np.cos(np.radians(20.0)))
+    assert np.array_equal(tight, [True, True, False, False])
+    for k, cam in ((0, 0), (1, 1)):
+        nc = np.cross(a, P[k] - cams[cam])
+        assert abs(abs(normal[k] @ (nc / np.linalg.norm(nc))) - 1) < 1e-9
+    assert np.all(np.isnan(normal[2:]))
+    assert np.array_equal(A._tight(model, pose, fv, np.cos(np.radians(20.0))), tight)
+
+
+def test_soles_lie_the_floor_ankle_height_below_the_ankles():
+    """``foot_height_m`` sets each foot's vertical radius so that its sole lies that far
+    below the ankle at rest; the stature changes by the same amount."""
+    from mocap.core.body_model import JOINTS
+    mdl = default_model(1.75)
+    sh = mdl.shape_array
+    sh[[11, 14], 1] *= 0.85                                  # feet fitted too thin
+    thin = mdl.with_shape_array(sh)
+    assert thin.stature < mdl.stature - 0.005
+    for h in (0.06, 0.075):
+        m = A._with_foot_height(thin, h)
+        pose = Pose.zero()
+        T = m.forward_kinematics(pose)
+        top, bot = m._rest_extents()
+        for foot, ankle in ((11, "r_ankle"), (14, "l_ankle")):
+            assert m.joints(pose)[JOINTS.index(ankle), 2] - bot[foot] == pytest.approx(h, abs=1e-9)
+            assert np.allclose(T[foot, :3, 3], m.joints(pose)[JOINTS.index(ankle)])
+    assert A._with_foot_height(mdl, 0.039 * 1.75).stature == pytest.approx(mdl.stature, abs=1e-9)
+    assert A._with_foot_height(thin, None) is thin
+
+
+def test_boundary_voxel_depth_follows_the_surface_normal():
+    """Boundary voxel centres of a 2 cm voxelisation lie under a thigh's surface by about
+    half a voxel times the largest grid component of the normal (a vertical thigh: faces
+    and diagonals; a tilted one: less), not half a voxel everywhere."""
+    from mocap.core.bottomup import voxelize_body
+    m = default_model(1.75)
+    h = 0.02
+    for rv in ([0.0, 0.0, 0.0], [0.6, 0.0, 0.5], [0.9, 0.4, 0.0]):
+        p = m.standing_pose()
+        rot = p.rotations.copy()
+        rot[9] = rv
+        pose = Pose(p.root_translation, rot)
+        vox = voxelize_body(m, pose, h)[0]
+        P = vox.centres[A._boundary(vox)]
+        T = m.forward_kinematics(pose)
+        loc = (P - T[9, :3, 3]) @ T[9, :3, :3]
+        sh = m.shape_array[9]
+        r = A.radial_residuals(loc, sh, 0.0)
+        sel = (loc[:, 2] > 0.3 * sh[2]) & (loc[:, 2] < 0.7 * sh[2]) & (np.abs(r) < 0.03)
+        assert sel.sum() > 100
+        true_depth = -r[sel].mean()
+        fv = A._FrameVox(P[sel], np.zeros(sel.sum(), int), np.full(sel.sum(), 9))
+        pred = A._voxel_depths(m, pose, fv, 0.5 * h).mean()
+        assert abs(pred - true_depth) < 0.0008, (rv, pred, true_depth)
+        assert 0.5 * h - true_depth > 0.0012, (rv, true_depth)
