@@ -89,9 +89,9 @@ class RefinementConfig:
             raise ConfigError(f"[refinement] search_factor must be > 1, got {self.search_factor}")
         if not self.loss_px > 0:
             raise ConfigError(f"[refinement] loss_px must be > 0 pixels, got {self.loss_px}")
-        if not 0 < self.min_scale <= 1 <= self.max_scale:
-            raise ConfigError("[refinement] need 0 < min_scale <= 1 <= max_scale, got "
-                              f"{self.min_scale} and {self.max_scale}")
+        if not (0 < self.min_scale <= 1 <= self.max_scale and self.min_scale < self.max_scale):
+            raise ConfigError("[refinement] need 0 < min_scale <= 1 <= max_scale, min_scale < max_scale, got "
+                              f"{self.min_scale} and {self.max_scale} (enabled = false turns the refinement off)")
 
 
 @dataclass

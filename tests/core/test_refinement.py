@@ -126,7 +126,8 @@ def test_key_frames_skip_failed_unsure_and_touching_frames_and_spread_over_the_t
 
 
 @pytest.mark.parametrize("bad", [dict(key_frames=0), dict(min_key_frames=30), dict(track_stride=0),
-                                 dict(min_scale=1.2), dict(max_scale=0.9), dict(loss_px=0.0),
+                                 dict(min_scale=1.2), dict(max_scale=0.9), dict(min_scale=1.0, max_scale=1.0),
+                                 dict(loss_px=0.0),
                                  dict(search_factor=1.0), dict(min_confidence=1.5)])
 def test_bad_settings_are_refused(bad):
     with pytest.raises(ConfigError, match=r"\[refinement\]"):
