@@ -1946,7 +1946,9 @@ def _write_acquisition(acq: Acquisition, out_dir) -> dict:
 
 
 def acquire_take(take_path, out_dir, config=None, *, progress: bool = True) -> Acquisition:
-    """Acquire the body model of a take and write it (``mocap acquire TAKE --out DIR``).
+    """Acquire the body model of a take and write it: the paper's acquisition alone (the
+    benchmark's entry; ``mocap acquire`` goes through :func:`mocap.core.run.acquire_to`,
+    which also refines the girths of a fallback average body).
 
     :func:`acquire_prepared` on the take, then, all at once at the end (written into a
     temporary folder beside ``out_dir``, then moved in, replacing same-named entries):
