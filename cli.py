@@ -100,8 +100,8 @@ def cmd_acquire(args) -> int:
     from .core.run import acquire_to, tqdm_progress
 
     cfg = _config(args)
-    acq, model_path = acquire_to(args.take, args.out, cfg,
-                                 progress=None if args.quiet else tqdm_progress(f"mocap acquire {Path(args.take).name}"))
+    acq, _ = acquire_to(args.take, args.out, cfg,
+                        progress=None if args.quiet else tqdm_progress(f"mocap acquire {Path(args.take).name}"))
     print(acq.summary())
     info = json.loads((Path(args.out) / "acquisition.json").read_text())
     if info.get("refinement"):

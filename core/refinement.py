@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .body_model import SEGMENTS, BodyModel, Pose
+from .body_model import BodyModel, Pose
 from .errors import ConfigError
 
 __all__ = ["RefinementConfig", "Refinement", "WidthSamples", "choose_key_frames", "silhouette_widths",
