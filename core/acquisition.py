@@ -1079,6 +1079,17 @@ def silhouette_edges(centres: np.ndarray, voxel_size: float, rig, masks,
     return out
 
 
+def _radial_directions(model: BodyModel, pose: Pose, fv: _FrameVox) -> tuple[np.ndarray, np.ndarray]:
+    """(axis (N, 3), n (N, 3)): each boundary voxel's segment axis (world, unit) and its
+    unit direction from that axis, perpendicular to it."""
+    T = model.forward_kinematics(pose)
+    a = T[fv.seg, :3, 2]
+    d = fv.P - T[fv.seg, :3, 3]
+    n = d - a * np.sum(d * a, axis=1, keepdims=True)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    return a, n
+
+
 def _tight_planes(model: BodyModel, pose: Pose, fv: _FrameVox,
                   cos_min: float) -> tuple[np.ndarray, np.ndarray]:
     """(tight (N,) bool, normal (N, 3)): :func:`_tight`, and for a tight voxel the unit
@@ -1095,11 +1106,7 @@ def _tight_planes(model: BodyModel, pose: Pose, fv: _FrameVox,
     n_vox = len(fv.P)
     if fv.edge is None or fv.centres is None:
         return np.ones(n_vox, dtype=bool), np.full((n_vox, 3), np.nan)
-    T = model.forward_kinematics(pose)
-    a = T[fv.seg, :3, 2]
-    d = fv.P - T[fv.seg, :3, 3]
-    n = d - a * np.sum(d * a, axis=1, keepdims=True)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    a, n = _radial_directions(model, pose, fv)
     v = fv.P[:, None, :] - fv.centres[None]
     nc = np.cross(a[:, None, :], v)
     nc /= np.maximum(np.linalg.norm(nc, axis=2, keepdims=True), 1e-12)
@@ -1177,12 +1184,7 @@ def _voxel_depths(model: BodyModel, pose: Pose, fv: _FrameVox, half_m: float) ->
     (is a boundary voxel) where t < h max_k |n_k|; the centres are spread evenly in depth,
     so the boundary voxels' centres lie h max_k |n_k| / 2 deep on average: half a voxel
     under a face of the grid, 0.29 voxel under a plane along its diagonal."""
-    T = model.forward_kinematics(pose)
-    a = T[fv.seg, :3, 2]
-    d = fv.P - T[fv.seg, :3, 3]
-    n = d - a * np.sum(d * a, axis=1, keepdims=True)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    return half_m * np.abs(n).max(axis=1)
+    return half_m * np.abs(_radial_directions(model, pose, fv)[1]).max(axis=1)
 
 
 def _local_points(T: np.ndarray, P: np.ndarray, seg: np.ndarray) -> np.ndarray:
@@ -1402,10 +1404,9 @@ def _fit_shapes(model: BodyModel, frames, poses, offset_m: float, init: bool,
     sh = model.shape_array
     rng = _fit_range(model, zone)
     for i in range(_N):
-        loc = local[seg == i]
-        woi = wo[seg == i]
-        nri = nrm[seg == i] if i in _PLANE_SEGS else np.full((int(np.sum(seg == i)), 2), np.nan)
-        dpi = dep[seg == i]
+        sel = seg == i
+        loc, woi, dpi = local[sel], wo[sel], dep[sel]
+        nri = nrm[sel] if i in _PLANE_SEGS else np.full((int(sel.sum()), 2), np.nan)
         if len(loc) < 20:
             continue
         x0, y0, z0, d, s = sh[i]

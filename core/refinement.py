@@ -183,6 +183,7 @@ def silhouette_widths(model: BodyModel, pose: Pose, camera, mask, config: Refine
     S = np.asarray(mask, dtype=bool)
     if S.shape != lab.shape:
         raise ValueError(f"mask {S.shape} does not match camera {camera.name}'s size {lab.shape}")
+    S = S.astype(np.int64)                # walked with the labels: 1 foreground, 0 not
     T = model.forward_kinematics(pose)
     sh = model.shape_array
     t = np.linspace(0.2, 0.8, config.samples_per_segment)
@@ -211,7 +212,7 @@ def silhouette_widths(model: BodyModel, pose: Pose, camera, mask, config: Refine
         steps = int(np.ceil(config.search_factor * r_px.max())) + 3
         for side in (1.0, -1.0):
             lv = _walk(lab, a, side * nrm, steps)
-            sv = _walk(S.astype(np.int64), a, side * nrm, steps)
+            sv = _walk(S, a, side * nrm, steps)
             dm = _first(lv != i)                            # the model's own edge
             ds = _first(sv != 1)                            # the silhouette's edge
             first_other = _first((lv != i) & (lv != -1))    # another segment (or off-image)
