@@ -105,6 +105,8 @@ def cmd_acquire(args) -> int:
     print(acq.summary())
     info = json.loads((Path(args.out) / "acquisition.json").read_text())
     if info.get("refinement"):
+        if (info["refinement"].get("background") or {}).get("line"):
+            print(info["refinement"]["background"]["line"])
         print(info["refinement"]["line"])
     names = sorted(p.name + ("/" if p.is_dir() else "") for p in Path(args.out).iterdir())
     print(f"written to {Path(args.out).resolve()}: {', '.join(names)}")

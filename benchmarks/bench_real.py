@@ -30,8 +30,10 @@ checks that need no ground truth (:mod:`mocap.core.quality`, report/quality.json
   ``_acquisition_default_model`` (1: too few registered, the average body at the hull's
   stature was used), ``_stature_m``, ``_refinement_key_frames`` (frames of the first
   tracking pass whose silhouettes refined the average body's girths, 0: not refined,
-  :mod:`mocap.core.refinement`) and ``_girth_scale_<group>_x`` / ``_y`` (the refined x0 and
-  y0 over the average body's);
+  :mod:`mocap.core.refinement`), ``_girth_scale_<group>_x`` / ``_y`` (the refined x0 and
+  y0 over the average body's) and ``_background_corrected_<camera>`` (fraction of the
+  image whose estimated background the refinement corrected behind the tracked subject,
+  :func:`mocap.core.refinement.reseen_background`);
 * ``real_<take>_e2e_fps``: frames per second of the whole run (background, acquisition,
   tracking, report).
 
@@ -176,6 +178,8 @@ def _end_to_end(path, tag: str, cfg, out_dir, background_from=()) -> dict:
         f"real_{tag}_e2e_fps": F / max(wall, 1e-9),
         f"real_{tag}_e2e_s": wall,
     }
+    for c, v in (((acq.get("refinement") or {}).get("background") or {}).get("corrected") or {}).items():
+        out[f"real_{tag}_background_corrected_{c}"] = float(v)
     for g, (sx, sy) in ((acq.get("refinement") or {}).get("girth_scales") or {}).items():
         out[f"real_{tag}_girth_scale_{g}_x"], out[f"real_{tag}_girth_scale_{g}_y"] = float(sx), float(sy)
     for k, v in (q.get("iou_median") or {}).items():

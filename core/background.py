@@ -53,6 +53,13 @@ his torso, and a second person who lingers is kept too.  What this module does:
 
 The result is one :class:`.silhouettes.BackgroundModel` per camera (``estimated=True``).
 
+6. **Later, behind the tracked subject** (:func:`reseen_behind_subject`, called by
+   :func:`mocap.core.refinement.reseen_background` after a first tracking pass): the
+   tracked model says per frame where the subject is, far more tightly than a 4-camera
+   hull, and the frames where a ghost pixel is free show its background.  On the
+   Pose2Sim demo this corrects 1-2 % of each image (the shorts' ghost before the dark
+   chair in cam01, the head's before the window blinds in cam03).
+
 Usage::
 
     est = estimate_background([frames_take_a, frames_take_b], rig, volume=vol)
@@ -73,7 +80,7 @@ from .errors import MocapError
 from .silhouettes import BackgroundModel, SilhouetteConfig, _ratio_mode, _temporal_median, segment_frames
 
 __all__ = ["BackgroundError", "BackgroundEstimate", "estimate_background", "align_take", "repair_ghosts",
-           "reseen_ghost",
+           "reseen_ghost", "reseen_behind_subject",
            "channel_gains", "modal_background", "subject_region", "masked_median",
            "read_take_frames"]
 
@@ -246,6 +253,100 @@ def reseen_ghost(stack: np.ndarray, covered: np.ndarray, mean: np.ndarray, sigma
     mean[taken] = med[taken]
     sigma[taken] = np.float32(1.5) * np.asarray(typical, np.float32)
     return mean, sigma, taken
+
+
+def reseen_behind_subject(model: BackgroundModel, samples: np.ndarray, covered: np.ndarray,
+                          pixels, *, min_free: int = 3, threshold: float = 5.0,
+                          max_spread: float = 3.0):
+    """Correct a plate-free estimate from the frames where the *tracked* subject is elsewhere.
+
+    The geometry of a first tracking pass says, per frame, where the subject is (his model
+    projected, with a margin): at every other pixel the frame shows the background.  Where
+    the median over those free frames clearly disagrees with the estimate, the estimate is
+    wrong: a ghost of the subject that :func:`repair_ghosts` filled with a guess (the
+    shorts kept where a dark chair should be, a wall where window blinds are), or a part
+    of him the mode kept.  Such a pixel makes the subject vanish from his silhouettes
+    when he stands on it and shows a false blob when he does not.  The tracked model is a
+    much tighter "where the subject may be" than the 4-camera visual hull that
+    ``ghost_round`` uses, so many more ghost pixels are seen free.
+
+    Parameters
+    ----------
+    model : BackgroundModel
+        The estimate (one camera).
+    samples : (N, P, 3) or (N, P) uint8 array
+        The N frames' values at the P pixels, already gain-compensated to the estimate
+        (:func:`channel_gains`).
+    covered : (N, P) bool array
+        Where the subject may be in each frame (not free).
+    pixels : (ys, xs) int arrays of length P
+        Image positions of the samples (pixels never covered need not be given: their
+        background was seen in every frame and the estimate holds).
+    min_free : int
+        Free frames a pixel needs to be re-estimated.
+    threshold : float
+        The free frames' median must differ from the estimate by more than this many of
+        the camera's typical noise sigmas (largest channel).
+    max_spread : float
+        ... and the free frames must agree: their mean absolute deviation below this many
+        typical sigmas in every channel (a second person walking past, the subject's own
+        uncovered hand, fail this).
+
+    Returns
+    -------
+    model : BackgroundModel, new (the same object when nothing changed), mean set to the
+        free median and sigma to max(1.5 x typical, 1.25 x the free frames' deviation) at
+        the pixels taken;
+    taken : (H, W) bool array, those pixels.
+    """
+    from dataclasses import replace
+
+    ys, xs = (np.asarray(a, np.int64) for a in pixels)
+    h, w = model.mean.shape[:2]
+    taken = np.zeros((h, w), bool)
+    if ys.size == 0:
+        return model, taken
+    vals = np.asarray(samples)
+    if vals.ndim == 2:
+        vals = vals[..., None]
+    cov = np.asarray(covered, bool)
+    if vals.shape[:2] != cov.shape or vals.shape[1] != ys.size:
+        raise BackgroundError(f"camera '{model.camera}': {vals.shape[:2]} samples, {cov.shape} covered "
+                              f"flags and {ys.size} pixels do not match")
+    mean = np.asarray(model.mean, np.float32)
+    sigma = np.asarray(model.sigma, np.float32)
+    colour = mean.ndim == 3
+    m0 = (mean[ys, xs] if colour else mean[ys, xs, None])
+    typ = np.median(sigma.reshape(-1, sigma.shape[-1]) if colour else sigma.reshape(-1, 1), axis=0)
+    n_free = (~cov).sum(axis=0)
+    # the exact median over the free frames: covered samples sort last
+    v = np.where(cov[..., None], np.uint8(255), vals)
+    v.sort(axis=0)
+    k = np.maximum(n_free, 1)
+    lo = ((k - 1) // 2)[None, :, None]
+    hi = (k // 2)[None, :, None]
+    lo = np.broadcast_to(lo, (1,) + v.shape[1:])
+    hi = np.broadcast_to(hi, (1,) + v.shape[1:])
+    med = 0.5 * (np.take_along_axis(v, lo, 0)[0].astype(np.float32)
+                 + np.take_along_axis(v, hi, 0)[0].astype(np.float32))
+    free = (~cov)[..., None]
+    spread = (np.abs(vals.astype(np.float32) - med[None]) * free).sum(axis=0) / k[:, None]
+    ok = ((n_free >= int(min_free))
+          & (np.abs(med - m0).max(axis=1) > threshold * float(typ.max()))
+          & (spread < max_spread * typ[None, :]).all(axis=1))
+    if not ok.any():
+        return model, taken
+    mean = mean.copy()
+    sigma = sigma.copy()
+    new_sig = np.maximum(np.float32(1.5) * typ[None, :], np.float32(1.25) * spread[ok]).astype(np.float32)
+    if colour:
+        mean[ys[ok], xs[ok]] = med[ok]
+        sigma[ys[ok], xs[ok]] = new_sig
+    else:
+        mean[ys[ok], xs[ok]] = med[ok, 0]
+        sigma[ys[ok], xs[ok]] = new_sig[:, 0]
+    taken[ys[ok], xs[ok]] = True
+    return replace(model, mean=mean, sigma=sigma), taken
 
 
 def _nearest_tight_cluster(samples: np.ndarray, prior: np.ndarray, k: int, max_width: float,

@@ -34,7 +34,8 @@ from .body_model import BodyModel, Pose
 from .errors import ConfigError
 
 __all__ = ["RefinementConfig", "Refinement", "WidthSamples", "choose_key_frames", "silhouette_widths",
-           "fit_girth_scales", "refine_girths", "refine_from_track", "scale_girths"]
+           "fit_girth_scales", "refine_girths", "refine_from_track", "scale_girths",
+           "reseen_background"]
 
 #: segment groups whose girths are refined (one scale pair per group: the subject's left
 #: and right limbs alike); the neck, head, hands and feet keep the average body's (on
@@ -75,6 +76,20 @@ class RefinementConfig:
     min_measures: int = 30
     #: measure -> fit rounds (the scales change the rendered model)
     rounds: int = 2
+    #: where the background was estimated without plates, correct it from the first
+    #: pass's frames where the tracked subject is elsewhere (:func:`reseen_background`)
+    #: before the girths are measured, then again this many times less one, each time
+    #: behind the subject of another pass tracked with the refined model; 0 = off
+    background_rounds: int = 2
+    #: the tracked model's projection is widened by this many pixels (processing scale)
+    #: before a pixel counts as free of the subject
+    background_margin_px: int = 8
+    #: free frames a pixel needs; the free frames' median must differ from the estimate by
+    #: more than background_threshold typical noise sigmas, and their mean absolute
+    #: deviation stay below background_max_spread sigmas
+    background_min_free: int = 3
+    background_threshold: float = 5.0
+    background_max_spread: float = 3.0
 
     def __post_init__(self):
         if self.key_frames < 1 or self.min_key_frames < 1 or self.min_key_frames > self.key_frames:
@@ -89,6 +104,14 @@ class RefinementConfig:
             raise ConfigError(f"[refinement] search_factor must be > 1, got {self.search_factor}")
         if not self.loss_px > 0:
             raise ConfigError(f"[refinement] loss_px must be > 0 pixels, got {self.loss_px}")
+        if self.background_rounds < 0:
+            raise ConfigError(f"[refinement] background_rounds must be >= 0 (0 = off), got {self.background_rounds}")
+        if self.background_margin_px < 0 or self.background_min_free < 1:
+            raise ConfigError("[refinement] need background_margin_px >= 0 and background_min_free >= 1, got "
+                              f"{self.background_margin_px} and {self.background_min_free}")
+        if not (self.background_threshold > 0 and self.background_max_spread > 0):
+            raise ConfigError("[refinement] background_threshold and background_max_spread must be > 0 sigmas, "
+                              f"got {self.background_threshold} and {self.background_max_spread}")
         if not (0 < self.min_scale <= 1 <= self.max_scale and self.min_scale < self.max_scale):
             raise ConfigError("[refinement] need 0 < min_scale <= 1 <= max_scale, min_scale < max_scale, got "
                               f"{self.min_scale} and {self.max_scale} (enabled = false turns the refinement off)")
@@ -128,11 +151,28 @@ class Refinement:
     scales: dict = field(default_factory=dict)     # group -> (x0 scale, y0 scale)
     measures: dict = field(default_factory=dict)   # group -> measures used
     message: str = ""
+    #: the background models corrected behind the first pass's subject
+    #: (:func:`reseen_background`; None: not done), and per camera the fraction of the
+    #: image corrected
+    background: tuple | None = None
+    background_seen: dict = field(default_factory=dict)
+    background_frames: int = 0
+
+    @property
+    def background_line(self) -> str:
+        if self.background is None:
+            return ""
+        return (f"background re-seen behind the subject tracked in {self.background_frames} frames: "
+                + ", ".join(f"{c} {v:.1%}" for c, v in self.background_seen.items()) + " of the image corrected")
 
     def summary_dict(self) -> dict:
-        return {"line": self.message, "key_frames": [int(f) for f in self.frames],
-                "girth_scales": {k: [round(float(a), 3), round(float(b), 3)] for k, (a, b) in self.scales.items()},
-                "measures": {k: int(v) for k, v in self.measures.items()}}
+        out = {"line": self.message, "key_frames": [int(f) for f in self.frames],
+               "girth_scales": {k: [round(float(a), 3), round(float(b), 3)] for k, (a, b) in self.scales.items()},
+               "measures": {k: int(v) for k, v in self.measures.items()}}
+        if self.background is not None:
+            out["background"] = {"line": self.background_line, "frames": int(self.background_frames),
+                                 "corrected": {c: round(float(v), 5) for c, v in self.background_seen.items()}}
+        return out
 
 
 def choose_key_frames(frames, status, confidence, touching, n: int, min_confidence: float) -> list[int]:
@@ -342,3 +382,66 @@ def refine_from_track(prep, model: BodyModel, track_result, config: RefinementCo
     msg = (f"average body's girths refined from the silhouettes of {len(nums)} tracked frames: "
            + ", ".join(f"{g} x{a:.2f}/{b:.2f}" for g, (a, b) in scales.items()))
     return Refinement(new, model, nums, scales, counts, msg)
+
+
+def reseen_background(prep, model: BodyModel, track_result, config: RefinementConfig | None = None,
+                      *, progress=None):
+    """Correct the plate-free background models from a tracked take
+    (:func:`mocap.core.background.reseen_behind_subject`, per camera).
+
+    The frames used are ``track_result``'s that are not failed, have a confidence of at
+    least ``min_confidence`` and do not touch another person; in each, the tracked model
+    rendered into every camera and widened by ``background_margin_px`` is where the
+    subject may be, and every other pixel of the frame shows the background.  Only the
+    pixels the subject covers in some frame are examined (elsewhere the estimate saw the
+    background in every frame).  Cameras with plates are left alone.
+
+    Returns (models: list, one per camera; {camera: fraction of the image corrected};
+    number of frames used).
+    """
+    import cv2
+
+    from .background import channel_gains, reseen_behind_subject
+    from .pipeline import read_frame
+    from .render import rasterize
+
+    cfg = config or RefinementConfig()
+    models = list(prep.models)
+    cams = [c for c, m in enumerate(models) if getattr(m, "estimated", False)]
+    flags = track_result.poses.flags or ((),) * len(track_result.frames)
+    use = [i for i, (st, cf, fl) in enumerate(zip(track_result.status, track_result.confidence, flags))
+           if st != "failed" and cf >= cfg.min_confidence and "touching" not in fl]
+    if not cams or len(use) < cfg.background_min_free:
+        return models, {}, 0
+    ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * cfg.background_margin_px + 1,) * 2)
+    meshes = [model.mesh(track_result.poses.pose(i), 16, 10) for i in use]
+
+    def covered(c, k):
+        m = rasterize(prep.rig[c], meshes[k].vertices, meshes[k].faces, meshes[k].face_segment).label >= 0
+        return cv2.dilate(m.astype(np.uint8), ker).astype(bool) if cfg.background_margin_px else m
+
+    # pass 1: where the subject goes; pass 2: the frames' values there
+    union = {c: np.zeros(prep.rig[c].size[::-1], bool) for c in cams}
+    for k in range(len(use)):
+        for c in cams:
+            union[c] |= covered(c, k)
+    pix = {c: np.nonzero(union[c]) for c in cams}
+    samples = {c: np.empty((len(use), pix[c][0].size) + models[c].mean.shape[2:], np.uint8) for c in cams}
+    cov = {c: np.empty((len(use), pix[c][0].size), bool) for c in cams}
+    for k, i in enumerate(use):
+        imgs = read_frame(prep.take, int(track_result.frames[i]), prep.scale)
+        for c in cams:
+            ys, xs = pix[c]
+            g = np.asarray(channel_gains(imgs[c], models[c].mean), np.float32)
+            v = imgs[c][ys, xs].astype(np.float32) / (g if imgs[c].ndim == 3 else g[0])
+            samples[c][k] = np.clip(np.rint(v), 0, 255).astype(np.uint8)
+            cov[c][k] = covered(c, k)[ys, xs]
+        if progress is not None:
+            progress((k + 1) / len(use), f"background: frame {int(track_result.frames[i])}")
+    seen = {}
+    for c in cams:
+        models[c], taken = reseen_behind_subject(
+            models[c], samples[c], cov[c], pix[c], min_free=cfg.background_min_free,
+            threshold=cfg.background_threshold, max_spread=cfg.background_max_spread)
+        seen[prep.rig[c].name] = float(taken.mean())
+    return models, seen, len(use)

@@ -7,7 +7,8 @@ The stages, each in its own module, in the paper's order:
 2. model acquisition on key frames chosen automatically among the registered ones
    (``core.acquisition``, paper Section 3); when too few frames register (four cameras,
    no plates) the average body at the hull's height, its girths fitted to the
-   silhouettes of a first tracking pass (``core.refinement``);
+   silhouettes of a first tracking pass (``core.refinement``), and an estimated
+   background corrected where that pass saw the subject elsewhere;
 3. tracking over the whole take, started and re-started from the bottom-up stage
    (``core.tracking``, paper Section 4);
 4. the outputs of DESIGN.md: ``model.json``, ``poses.json``, ``joints.csv``,
@@ -26,7 +27,7 @@ import json
 import os
 import shutil
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +36,7 @@ from .config import Config, load_config
 from .errors import MocapError
 
 __all__ = ["RunResult", "run_take", "acquire_to", "track_to", "write_tracking", "tqdm_progress", "publish",
+           "save_background_changes", "load_background_changes", "BACKGROUND_FILE",
            "refine_default_model", "acquire_and_refine"]
 
 @dataclass
@@ -128,7 +130,9 @@ class _Staged:
 
 def acquire_to(take_path, out_dir, config: Config | None = None, *, progress=None, prep=None):
     """Acquire the take's body model (:func:`acquire_and_refine`) and write ``model.json``,
-    the key-frame poses and the acquisition pictures into ``out_dir`` (atomically).
+    the key-frame poses and the acquisition pictures into ``out_dir`` (atomically), and
+    the background corrections the refinement made (``BACKGROUND_FILE``, for
+    :func:`track_to`).
     Returns (Acquisition, model path).  ``progress(fraction, message)`` as in
     :func:`run_take`."""
     from .pipeline import prepare_take
@@ -138,7 +142,9 @@ def acquire_to(take_path, out_dir, config: Config | None = None, *, progress=Non
     prep = prep or prepare_take(take_path, cfg)
     try:
         with _Staged(out_dir) as staging:
-            acq, _, info = acquire_and_refine(prep, cfg, staging, progress)
+            acq, _, info, models = acquire_and_refine(prep, cfg, staging, progress)
+            if any(a is not b for a, b in zip(models, prep.models)):
+                save_background_changes(staging / BACKGROUND_FILE, prep.models, models)
             (staging / "acquisition.json").write_text(json.dumps(info, indent=1, default=str))
             publish(staging, Path(out_dir))
         if progress is not None:
@@ -164,24 +170,29 @@ def write_tracking(staging: Path, prep, model, res) -> None:
 def track_to(take_path, model, out_dir, config: Config | None = None, *, progress=None, prep=None,
              initial_pose=None):
     """Track the take with ``model`` (a BodyModel or a model.json path) and write
-    joints.csv, joints.trc, poses.json and report/ into ``out_dir`` (atomically).
+    joints.csv, joints.trc, poses.json and report/ into ``out_dir`` (atomically).  The
+    background corrections :func:`acquire_to` wrote (``BACKGROUND_FILE``, in ``out_dir``
+    or beside the model.json) are applied when they belong to this take's background.
     Returns (TrackResult, poses.json path)."""
     from .body_model import BodyModel
     from .pipeline import prepare_take
     from .tracking import track
 
     cfg = config or load_config()
+    folders = [out_dir] if isinstance(model, BodyModel) else [out_dir, Path(model).parent]
     model = model if isinstance(model, BodyModel) else BodyModel.load_json(model)
     own = prep is None
     prep = prep or prepare_take(take_path, cfg)
+    take = prep.take
     try:
+        prep = _with_corrections(prep, *folders)
         with _Staged(out_dir) as staging:
             res = track(prep, model, cfg.tracking, progress=progress, initial_pose=initial_pose)
             write_tracking(staging, prep, model, res)
             publish(staging, Path(out_dir))
     finally:
         if own:
-            prep.take.close()
+            take.close()
     return res, Path(out_dir) / "poses.json"
 
 
@@ -239,17 +250,23 @@ def run_take(take_path, out_dir, config: Config | None = None, *, model_path=Non
                 model = BodyModel.load_json(acq_dir / "model.json")
                 summary["acquisition"] = json.loads((acq_dir / "acquisition.json").read_text())
                 summary["acquisition"]["resumed"] = True
+                prep = _with_corrections(prep, acq_dir)
             else:
                 tmp = ckpt.folder / ".acquisition.tmp"
                 shutil.rmtree(tmp, ignore_errors=True)
-                _, model, summary["acquisition"] = acquire_and_refine(prep, cfg, tmp,
-                                                                      _stage_progress(progress, 0.02, 0.35))
+                _, model, summary["acquisition"], models = acquire_and_refine(
+                    prep, cfg, tmp, _stage_progress(progress, 0.02, 0.35))
+                if any(a is not b for a, b in zip(models, prep.models)):
+                    save_background_changes(tmp / BACKGROUND_FILE, prep.models, models)
+                    prep = replace(prep, models=list(models))
                 (tmp / "acquisition.json").write_text(json.dumps(summary["acquisition"], indent=1, default=str))
                 shutil.rmtree(acq_dir, ignore_errors=True)
                 os.replace(tmp, acq_dir)         # the checkpoint has the model only when complete
+            if (bg := ((summary["acquisition"].get("refinement") or {}).get("background") or {}).get("line")):
+                summary["background"] = f"{summary['background']}; {bg}"
             if model_path is None:
                 for p in acq_dir.iterdir():
-                    if p.name != "acquisition.json":
+                    if p.name not in ("acquisition.json", BACKGROUND_FILE):
                         (shutil.copytree if p.is_dir() else shutil.copy2)(p, staging / p.name)
             seconds["acquisition"] = time.perf_counter() - t0
 
@@ -290,41 +307,142 @@ def acquire_and_refine(prep, cfg: Config, folder: Path, progress=None):
     written into ``folder``: model.json, key-frame poses, report pictures), and where it
     fell back on the average body, its girths refined (:func:`refine_default_model`;
     ``model.json`` then holds the refined model).  Returns (Acquisition, the model, the
-    summary dict: the acquisition's, with "refinement")."""
+    summary dict: the acquisition's, with "refinement", the background models: those the
+    refinement corrected behind the subject, else ``prep.models``)."""
     from .acquisition import acquire_prepared
 
     refine = cfg.refinement.enabled
     acq = acquire_prepared(prep, cfg.acquisition, progress=_stage_progress(progress, 0.0, 0.8 if refine else 1.0))
     acq.write(folder)
-    model, info = acq.model, acq.summary_dict()
+    model, info, models = acq.model, acq.summary_dict(), list(prep.models)
     if acq.method == "default" and refine:
         ref = refine_default_model(prep, model, cfg, _stage_progress(progress, 0.8, 1.0))
         model = ref.model
         model.save_json(Path(folder) / "model.json")
         info["refinement"] = ref.summary_dict()
+        if ref.background is not None:
+            models = list(ref.background)
         txt = Path(folder) / "summary.txt"
         if txt.is_file():
-            txt.write_text(txt.read_text().rstrip("\n") + "\n" + ref.message + "\n")
-    return acq, model, info
+            lines = [ref.background_line, ref.message] if ref.background is not None else [ref.message]
+            txt.write_text(txt.read_text().rstrip("\n") + "\n" + "\n".join(lines) + "\n")
+    return acq, model, info, models
+
+
+#: the background pixels the refinement corrected behind the subject: kept with the model
+#: (``mocap acquire``'s folder, the checkpoint of ``mocap run``) so that tracking later, or a
+#: resumed run, segments the take as ``mocap run`` does
+BACKGROUND_FILE = "background_corrections.npz"
+
+
+def _fingerprint(m) -> str:
+    import hashlib
+
+    h = hashlib.sha1(np.ascontiguousarray(m.mean).tobytes())
+    h.update(np.ascontiguousarray(m.sigma).tobytes())
+    return h.hexdigest()
+
+
+def save_background_changes(path: Path, before, after) -> None:
+    """The pixels where ``after``'s background models differ from ``before``'s (exact
+    float32 values), with a fingerprint of each of ``before``'s models."""
+    arrays = {}
+    for c, (a, b) in enumerate(zip(before, after)):
+        if a is b:
+            continue
+        diff = np.any(np.atleast_3d(a.mean != b.mean) | np.atleast_3d(a.sigma != b.sigma), axis=2)
+        ys, xs = np.nonzero(diff)
+        arrays.update({f"ys{c}": ys, f"xs{c}": xs, f"mean{c}": b.mean[ys, xs], f"sigma{c}": b.sigma[ys, xs],
+                       f"base{c}": np.array(_fingerprint(a))})
+    np.savez_compressed(path, **arrays)
+
+
+def load_background_changes(path: Path, models):
+    """``models`` with the corrections of ``path`` applied, or None when they were made on
+    other background models (another take, other settings, plates added since)."""
+    out = list(models)
+    with np.load(path) as z:
+        for c, m in enumerate(models):
+            if f"ys{c}" not in z:
+                continue
+            if str(z[f"base{c}"]) != _fingerprint(m):
+                return None
+            ys, xs = z[f"ys{c}"], z[f"xs{c}"]
+            mean, sigma = m.mean.copy(), m.sigma.copy()
+            mean[ys, xs], sigma[ys, xs] = z[f"mean{c}"], z[f"sigma{c}"]
+            out[c] = replace(m, mean=mean, sigma=sigma)
+        if any(k[3:].isdigit() and int(k[3:]) >= len(models) for k in z.files if k.startswith("ys")):
+            return None
+    return out
+
+
+def _with_corrections(prep, *folders):
+    """``prep`` with the first matching background corrections found in ``folders``."""
+    for d in folders:
+        f = Path(d) / BACKGROUND_FILE
+        if f.is_file():
+            try:
+                models = load_background_changes(f, prep.models)
+            except (OSError, ValueError, KeyError):
+                models = None
+            if models is not None:
+                return replace(prep, models=models)
+    return prep
 
 
 def refine_default_model(prep, model, cfg: Config, progress=None):
     """The average body (the acquisition's fallback) with its girths fitted to the
     silhouettes (:func:`mocap.core.refinement.refine_from_track`) of a first tracking pass
-    over every ``[refinement] track_stride``-th frame.  Returns a
+    over every ``[refinement] track_stride``-th frame; where the background was estimated
+    without plates, it is first corrected behind that pass's subject
+    (:func:`mocap.core.refinement.reseen_background`; ``.background`` of the result; the
+    girths are measured against it), then ``background_rounds - 1`` times more behind the
+    subject of another such pass with the refined model.  Returns a
     :class:`mocap.core.refinement.Refinement` (the model unchanged, and why, when the
     first pass finds no pose or too few usable frames)."""
-    from .refinement import Refinement, refine_from_track
+    from .refinement import Refinement, refine_from_track, reseen_background
     from .tracking import TrackingError, track
 
     rcfg = cfg.refinement
     frames = list(prep.frames)[::rcfg.track_stride]
-    sub = _stage_progress(progress, 0.0, 0.8)
+    original = list(prep.models)
+    rounds = rcfg.background_rounds if any(getattr(m, "estimated", False) for m in prep.models) else 0
+    # progress: the first pass, the girths, then the further rounds' passes
+    span = 0.5 if rounds > 1 else 0.7
     try:
-        first = track(prep, model, cfg.tracking, frames=frames, progress=sub or False)
+        first = track(prep, model, cfg.tracking, frames=frames, progress=_stage_progress(progress, 0.0, span) or False)
     except TrackingError as exc:
         return Refinement(model, model, message=f"average body kept: the first tracking pass found no pose ({exc})")
-    return refine_from_track(prep, model, first, rcfg, progress=_stage_progress(progress, 0.8, 1.0))
+    ref = None
+    models = list(prep.models)
+    n_bg = 0
+    for r in range(rounds):
+        if r > 0:
+            # the next round's pass: the refined model against the corrected background
+            # covers the subject more tightly and more of the background shows
+            try:
+                lo = 0.7 + 0.3 * (r - 1) / (rounds - 1)
+                first = track(prep, ref.model, cfg.tracking, frames=frames,
+                              progress=_stage_progress(progress, lo, lo + 0.3 / (rounds - 1)) or False)
+            except TrackingError:
+                break
+        found, _, n = reseen_background(prep, model if ref is None else ref.model, first, rcfg,
+                                        progress=_stage_progress(progress, span, span + 0.05) if r == 0 else None)
+        if not n:
+            break
+        n_bg = max(n_bg, n)
+        models = found
+        prep = replace(prep, models=list(models))
+        if ref is None:
+            ref = refine_from_track(prep, model, first, rcfg, progress=_stage_progress(progress, span + 0.05, 0.7))
+    if ref is None:
+        ref = refine_from_track(prep, model, first, rcfg, progress=_stage_progress(progress, 0.7, 1.0))
+    if n_bg:
+        ref.background, ref.background_frames = tuple(models), n_bg
+        ref.background_seen = {
+            cam.name: float(np.any(np.atleast_3d(a.mean != b.mean), axis=2).mean())
+            for cam, a, b in zip(prep.rig, original, models) if a is not b}
+    return ref
 
 
 def _track_chunked(prep, model, cfg, ckpt, progress):

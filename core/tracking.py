@@ -154,6 +154,12 @@ class TrackingConfig:
     #: foreground and other persons out); frames where another person touches the subject
     #: get the flag "touching" in poses.json
     subject_masks: bool = True
+    #: track(): when the track only holds (``steady_frames`` frames in a row at
+    #: min_confidence or more) after a poorer start, the start is tracked again backwards
+    #: from there, and its frames take those poses if they explain the silhouettes better
+    #: on average (a wrong first pose, e.g. the arms swapped, that a re-initialisation
+    #: corrected later); 0 = off
+    steady_frames: int = 8
 
     def __post_init__(self):
         known = available_cues()
@@ -182,6 +188,8 @@ class TrackingConfig:
             raise ConfigError("[tracking] weights must be >= 0")
         if not 0 <= self.min_confidence <= 1:
             raise ConfigError(f"[tracking] min_confidence must be in [0, 1], got {self.min_confidence}")
+        if self.steady_frames < 0:
+            raise ConfigError(f"[tracking] steady_frames must be >= 0 (0 = off), got {self.steady_frames}")
 
     def stages(self) -> dict[str, list[str]]:
         known = available_cues()
@@ -764,7 +772,10 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
     only for the first pose and for re-initialisations.  Without ``initial_pose`` the
     track starts at the first frame the bottom-up stages register, and the frames before
     it are then tracked backwards from there (the tracker is symmetric in time), so they
-    get poses too instead of staying "failed".
+    get poses too instead of staying "failed".  Likewise a poor start that the track only
+    recovers from later (``steady_frames``) is tracked again
+    backwards from where the track holds (or from a re-initialisation after which it
+    holds, :func:`restart_points`), and kept unless that explains the silhouettes worse.
     """
     from .bottomup import bottom_up as run_bottom_up
     from .pipeline import prefetch_frames
@@ -855,6 +866,19 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
             steps[first - k] = s
             if bar is not None:
                 bar.set_postfix(conf=f"{s.confidence:.2f}", status=f"{s.status} (backwards)", refresh=True)
+    for k in restart_points(steps, config.min_confidence, config.steady_frames)[:2]:
+        # the start tracked again backwards from where the track holds; kept unless it
+        # explains the silhouettes clearly worse (it joins the rest of the take without
+        # the jump of a re-initialisation)
+        back = list(track_iter(model, prep.rig, inputs(frame_list[k::-1]), config,
+                               initial_pose=steps[k].pose))[1:]
+        if len(back) == k and (np.mean([s.confidence for s in back])
+                               >= np.mean([s.confidence for s in steps[:k]]) - 0.01):
+            for j, s in enumerate(back, start=1):
+                steps[k - j] = s
+            if bar is not None:
+                bar.set_postfix(conf=f"{steps[0].confidence:.2f}", status="start tracked backwards", refresh=True)
+            break
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close()
@@ -863,6 +887,25 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
     # frames/s without decoding the image files (which depends on the storage format)
     res.timings["wall_without_read"] = wall - seconds["read"]
     return res
+
+
+def restart_points(steps, min_confidence: float, run: int) -> list[int]:
+    """Where the start of a track is worth tracking again backwards, latest first: the
+    step indices ``k > 0`` from which ``run`` steps in a row have a pose with confidence
+    >= ``min_confidence``, the steps before having a lower mean confidence, and that are
+    either the first such index (the track holds from there after a poorer start) or a
+    re-initialisation (status "reinitialised": the tracker replaced its pose, e.g. a body
+    turned the wrong way round, and the poses before it may be wrong as well).  Empty
+    when ``run`` is 0."""
+    if run <= 0:
+        return []
+    conf = np.array([s.confidence for s in steps], float)
+    ok = np.array([bool(np.all(np.isfinite(s.joints))) and s.confidence >= min_confidence for s in steps])
+    status = [getattr(s, "status", "") for s in steps]
+    holds = [i for i in range(len(steps) - run + 1) if ok[i:i + run].all()]
+    out = [i for n, i in enumerate(holds)
+           if i > 0 and (n == 0 or status[i] == "reinitialised") and conf[:i].mean() < conf[i:i + run].mean()]
+    return out[::-1]
 
 
 def track_take(take_path, model_path_or_model, out_dir, config=None, *, progress: bool = True,

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 
 from mocap.core.background import (BackgroundError, align_take, channel_gains, estimate_background,
-                                   masked_median, modal_background, repair_ghosts, reseen_ghost,
-                                   subject_region)
+                                   masked_median, modal_background, repair_ghosts, reseen_behind_subject,
+                                   reseen_ghost, subject_region)
 from mocap.core.camera import Rig, look_at
+from mocap.core.silhouettes import BackgroundModel
 from mocap.core.visual_hull import CaptureVolume
 from mocap.core.voxels import Voxels
 
@@ -282,3 +283,52 @@ def test_ghost_round_is_skipped_without_a_ghost():
         assert np.array_equal(m1.mean, m2.mean) and np.array_equal(m1.sigma, m2.sigma)
     assert on.ghosts_seen == {} and off.ghosts_seen == {}
     assert "re-seen" not in on.describe()
+
+
+def test_reseen_behind_subject_corrects_the_ghost_where_the_tracked_subject_is_elsewhere():
+    """A subject (a block) walks right across blinds; the estimate kept his torso colour
+    where he stood in the first half of the frames (the ghost).  Given where the tracked
+    model says he is, the ghost's pixels free in >= min_free frames get the blinds back
+    (their median, to noise) and a 'seen' sigma; a correct estimate is left alone (the
+    same object when nothing changes); a strip where the free frames disagree (a second
+    person passing in every other free frame) and pixels free in too few frames keep
+    what they had."""
+    rng = np.random.default_rng(11)
+    n, h, w = 24, 40, 80
+    yy, xx = np.mgrid[0:h, 0:w]
+    blinds = np.where((yy // 2) % 2 == 0, 210.0, 70.0)[..., None] * np.array([1.0, 0.95, 0.9])
+    frames = np.repeat(blinds[None], n, 0) + rng.normal(0, 2.0, (n, h, w, 3))
+    covered = np.zeros((n, h, w), bool)
+    x0 = np.r_[np.full(12, 10), np.linspace(10, 50, 12).round().astype(int)]
+    for i in range(n):
+        covered[i, 8:32, x0[i]:x0[i] + 20] = True
+    frames[covered] = (60, 90, 160)
+    # a second person in every other frame over columns 62-68 (never the subject's)
+    frames[::2, :, 62:68] = (30, 200, 40)
+    stack = np.clip(np.rint(frames), 0, 255).astype(np.uint8)
+    ghost = np.zeros((h, w), bool)
+    ghost[8:32, 10:30] = True
+    est = blinds.astype(np.float32).copy()
+    est[ghost] = (60, 90, 160)
+    bm = BackgroundModel("cam", est, np.full((h, w, 3), 2.0, np.float32), estimated=True)
+    union = covered.any(axis=0)
+    union[:, 62:68] = True                                # examine the strip too
+    ys, xs = np.nonzero(union)
+    new, taken = reseen_behind_subject(bm, stack[:, ys, xs], covered[:, ys, xs], (ys, xs), min_free=4)
+    n_free = (~covered).sum(axis=0)
+    assert np.array_equal(taken, ghost & (n_free >= 4))
+    assert taken.sum() > 0.5 * ghost.sum()
+    err = np.abs(new.mean - blinds).max(axis=2)
+    assert np.median(err[taken]) < 2.0 and err[taken].max() < 6.0
+    assert np.allclose(new.sigma[taken], 3.0, atol=1.0)
+    keep = ~taken
+    assert np.array_equal(new.mean[keep], bm.mean[keep]) and np.array_equal(new.sigma[keep], bm.sigma[keep])
+    assert new.estimated and new.camera == "cam"
+    # the same estimate corrected already: nothing to do
+    again, none = reseen_behind_subject(new, stack[:, ys, xs], covered[:, ys, xs], (ys, xs), min_free=4)
+    assert again is new and not none.any()
+    # too few free frames anywhere: nothing taken
+    _, none = reseen_behind_subject(bm, stack[:, ys, xs], covered[:, ys, xs], (ys, xs), min_free=n)
+    assert not none.any()
+    with pytest.raises(BackgroundError, match="cam"):
+        reseen_behind_subject(bm, stack[:, ys[:5], xs[:5]], covered[:, ys, xs], (ys, xs))

@@ -162,3 +162,72 @@ def test_a_take_tracked_with_the_average_body_gives_the_subjects_girths(tmp_path
             err = np.abs(got[i, :2] / want[i, :2] - 1).mean()
             assert err < 0.5 * err0 and err < 0.08, (g, i, got[i, :2], want[i, :2])
     assert "refined from the silhouettes of" in ref.message
+
+
+def test_reseen_background_restores_an_estimate_where_the_true_track_leaves_pixels_free(tmp_path):
+    """A synthetic take's plate for one camera is spoilt where the subject is in the first
+    frame (a ghost of him, as a plate-free estimate can hold) and marked
+    estimated; with the take's true poses as the track, the spoilt pixels free in enough
+    frames get the plate back (to noise), the other cameras' plates stay the same objects,
+    and where the spoilt pixels show the background, the silhouette against the corrected
+    model has (almost) none of the false blob the spoilt one gives; pixels free in too few
+    frames keep what they had."""
+    import json
+    from dataclasses import replace
+
+    import cv2
+
+    from mocap.core import synthetic as S
+    from mocap.core.body_model import BodyModel
+    from mocap.core.config import load_config
+    from mocap.core.pipeline import label_iou, prepare_take, read_frame
+    from mocap.core.poses_io import PoseSequence
+    from mocap.core.refinement import reseen_background
+    from mocap.core.silhouettes import segment
+    from mocap.core.tracking import TrackResult
+
+    true = default_model(1.75)
+    spec = S.TakeSpec(n_cameras=4, size=(480, 360), frames=12, motion="rom", seed=5, stature_m=1.75)
+    take = S.make_take(tmp_path / "take", spec, true)
+    cfg = load_config()
+    rc = cfg.refinement
+    prep = prepare_take(take, cfg)
+    try:
+        gt = [Pose.from_dict(d) for d in json.loads((take / "ground_truth" / "poses.json").read_text())["poses"]]
+        seq = PoseSequence(np.arange(len(gt)), np.stack([p.root_translation for p in gt]),
+                           np.stack([p.rotations for p in gt]), np.ones(len(gt)))
+        model = BodyModel.load_json(take / "ground_truth" / "model.json")
+        n = len(seq.frames)
+        tr = TrackResult(seq, np.zeros((n, 15, 3)), np.ones(n), ("tracked",) * n, {})
+        cam = prep.rig[0]
+        ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * rc.background_margin_px + 1,) * 2)
+        cover = np.stack([cv2.dilate((rasterize(cam, *model.mesh(seq.pose(i), 16, 10)[:3]).label >= 0)
+                                     .astype(np.uint8), ker).astype(bool) for i in range(n)])
+        first = rasterize(cam, *model.mesh(seq.pose(0), 16, 10)[:3]).label >= 0
+        spoilt = first & ((~cover).sum(axis=0) >= rc.background_min_free)
+        assert spoilt.sum() > 200                        # the limbs move: part of him is free
+        plate = prep.models[0]
+        mean = plate.mean.copy()
+        mean[first] = (60, 90, 160)                      # his ghost, where he stands in frame 0
+        bad = replace(plate, mean=mean, estimated=True)
+        models, seen, used = reseen_background(replace(prep, models=[bad, *prep.models[1:]]), model, tr, rc)
+        assert used == n and set(seen) == {cam.name}
+        assert all(a is b for a, b in zip(models[1:], prep.models[1:]))
+        err = np.abs(models[0].mean - plate.mean).max(axis=2)
+        assert np.median(err[spoilt]) < 6.0
+        assert seen[cam.name] > 0.8 * spoilt.mean()
+        # the frame where most of the spoilt pixels show the background (false foreground there)
+        k = int(np.argmax([(spoilt & ~c).sum() for c in cover]))
+        img = read_frame(prep.take, int(seq.frames[k]), prep.scale)[0]
+        labels = cv2.imread(str(take / "ground_truth" / "labels" / cam.name / f"{k:06d}.png"), cv2.IMREAD_UNCHANGED)
+        fg = {name: segment(m, img) for name, m in (("plate", plate), ("spoilt", bad), ("corrected", models[0]))}
+        free = spoilt & ~cover[k]
+        false_fg = {name: int((m & free & (labels == 0)).sum()) for name, m in fg.items()}
+        assert false_fg["spoilt"] > 100 and false_fg["corrected"] <= 0.1 * false_fg["spoilt"] + false_fg["plate"], false_fg
+        iou = {name: label_iou(m, labels) for name, m in fg.items()}
+        assert iou["corrected"] > iou["spoilt"] + 0.02, iou
+        # pixels he covers in too many frames keep the ghost: nothing seen there
+        stuck = first & ((~cover).sum(axis=0) < rc.background_min_free)
+        assert stuck.any() and np.array_equal(models[0].mean[stuck], bad.mean[stuck])
+    finally:
+        prep.take.close()

@@ -81,3 +81,30 @@ def test_kill_then_resume_equals_an_uninterrupted_run(small_take, tmp_path):
     assert json.loads((killed / "summary.json").read_text())["resumed_frames"] >= 8
     for name in ("joints.csv", "poses.json", "joints.trc", "model.json"):
         assert (killed / name).read_bytes() == (whole / name).read_bytes(), name
+
+
+def test_background_corrections_round_trip_and_refuse_another_background(tmp_path):
+    """The corrected pixels saved with the model come back exactly on the same background
+    models, untouched cameras stay the same objects, and corrections made on another
+    background (another take, other settings) are refused (None), not applied."""
+    from dataclasses import replace
+
+    from mocap.core.run import load_background_changes, save_background_changes
+    from mocap.core.silhouettes import BackgroundModel
+
+    rng = np.random.default_rng(3)
+    base = [BackgroundModel(f"cam{i}", rng.uniform(20, 230, (30, 40, 3)).astype(np.float32),
+                            np.full((30, 40, 3), 2.0, np.float32), estimated=True) for i in range(3)]
+    mean = base[1].mean.copy()
+    sigma = base[1].sigma.copy()
+    mean[5:9, 10:20] = (12.5, 40.25, 200.0)
+    sigma[5:9, 10:20] = 3.3
+    fixed = [base[0], replace(base[1], mean=mean, sigma=sigma), base[2]]
+    path = tmp_path / "corr.npz"
+    save_background_changes(path, base, fixed)
+    got = load_background_changes(path, base)
+    assert got[0] is base[0] and got[2] is base[2]
+    assert np.array_equal(got[1].mean, fixed[1].mean) and np.array_equal(got[1].sigma, fixed[1].sigma)
+    other = list(base)
+    other[1] = replace(base[1], mean=base[1].mean + 1.0)
+    assert load_background_changes(path, other) is None

@@ -241,3 +241,28 @@ def test_uncertain_frames_retry_reinitialisation_only_every_few_frames(take):
     collect(list(track_iter(take.model, take.prep.rig, _inputs(take, bottom_up=never), lost,
                             initial_pose=take.poses[0])), 30, 1)
     assert calls == list(range(1, N_FRAMES)), calls
+
+
+def test_restart_points_find_where_a_poor_start_is_recovered():
+    """Latest first: the first index from which `run` steps in a row hold (confidence >=
+    min) after poorer steps, and re-initialisations after which the track holds and
+    before which it was poorer; none when the track holds from its start (and is not
+    re-initialised), never holds, or the check is off."""
+    from mocap.core.tracking import restart_points
+
+    def steps(conf, nan_at=(), reinit=()):
+        return [SimpleNamespace(confidence=c, status="reinitialised" if i in reinit else "tracked",
+                                joints=np.full((15, 3), np.nan) if i in nan_at else np.zeros((15, 3)))
+                for i, c in enumerate(conf)]
+    poor_start = [0.6] * 5 + [0.75] * 10
+    assert restart_points(steps(poor_start), 0.7, 4) == [5]
+    assert restart_points(steps([0.72, 0.6, 0.65] + [0.8] * 6), 0.7, 4) == [3]
+    assert restart_points(steps([0.8] * 10), 0.7, 4) == []                 # holds from the start
+    assert restart_points(steps([0.6, 0.75, 0.6, 0.75, 0.6]), 0.7, 2) == []  # never 2 in a row
+    assert restart_points(steps(poor_start), 0.7, 0) == []                 # off
+    assert restart_points(steps(poor_start, nan_at=(6,)), 0.7, 4) == [7]   # a frame without a pose breaks a run
+    # a body turned the wrong way round, confident enough, replaced at frame 6
+    flipped = [0.6, 0.6, 0.7, 0.71, 0.7, 0.7] + [0.74] * 8
+    assert restart_points(steps(flipped, reinit=(6,)), 0.7, 4) == [6, 2]
+    # a re-initialisation after a track that was better before it is no restart point
+    assert restart_points(steps([0.8] * 6 + [0.72] * 6, reinit=(6,)), 0.7, 4) == []
