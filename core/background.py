@@ -281,7 +281,7 @@ def reseen_behind_subject(model: BackgroundModel, samples: np.ndarray, covered: 
         Where the subject may be in each frame (not free).
     pixels : (ys, xs) int arrays of length P
         Image positions of the samples (pixels never covered need not be given: their
-        background was seen in every frame and the estimate holds).
+        background was seen in every frame and the estimate holds; given, they keep it).
     min_free : int
         Free frames a pixel needs to be re-estimated.
     threshold : float
@@ -318,19 +318,10 @@ def reseen_behind_subject(model: BackgroundModel, samples: np.ndarray, covered: 
     colour = mean.ndim == 3
     m0 = (mean[ys, xs] if colour else mean[ys, xs, None])
     typ = np.median(sigma.reshape(-1, sigma.shape[-1]) if colour else sigma.reshape(-1, 1), axis=0)
-    n_free = (~cov).sum(axis=0)
-    # the exact median over the free frames: covered samples sort last
-    v = np.where(cov[..., None], np.uint8(255), vals)
-    v.sort(axis=0)
-    k = np.maximum(n_free, 1)
-    lo = ((k - 1) // 2)[None, :, None]
-    hi = (k // 2)[None, :, None]
-    lo = np.broadcast_to(lo, (1,) + v.shape[1:])
-    hi = np.broadcast_to(hi, (1,) + v.shape[1:])
-    med = 0.5 * (np.take_along_axis(v, lo, 0)[0].astype(np.float32)
-                 + np.take_along_axis(v, hi, 0)[0].astype(np.float32))
-    free = (~cov)[..., None]
-    spread = (np.abs(vals.astype(np.float32) - med[None]) * free).sum(axis=0) / k[:, None]
+    # the exact median and mean absolute deviation over the free frames (the P pixels
+    # as a 1 x P image)
+    med, n_free, spread = masked_median(vals[:, None], cov[:, None], m0[None])
+    med, n_free, spread = med[0], n_free[0], spread[0]
     ok = ((n_free >= int(min_free))
           & (np.abs(med - m0).max(axis=1) > threshold * float(typ.max()))
           & (spread < max_spread * typ[None, :]).all(axis=1))
