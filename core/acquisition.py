@@ -29,8 +29,11 @@ anthropometric fraction, distal joints of bones far off their length over the ke
 frames, joints far off the best basic skeleton's fit; frames far off it are dropped);
 the ankles of feet on the floor are put at the anthropometric ankle height above it
 (the hull swells above the feet); the shoulders stay at their anthropometric place in
-the trunk (bottom-up puts them too far out along the arm); and the voxel-model loop also
-refines the joint locations.  Each is a setting of :class:`AcquisitionConfig`.
+the trunk (bottom-up puts them too far out along the arm); elbows found by a pinch or
+bend of a straight arm's chain give only the upper arm's direction where enough elbows
+were found where the segments' axes meet, and those are weighted by sin^2 of the bend
+(their error along the arm grows as cot(bend)); and the voxel-model loop also refines
+the joint locations.  Each is a setting of :class:`AcquisitionConfig`.
 
 The voxel-model fitting error is a fast radial residual: each registered voxel is put
 into its segment's frame, and its distance from the segment's axis is compared with the
@@ -489,6 +492,23 @@ class AcquisitionConfig:
     #: 0.36 -> 0.10, thigh 21 -> 2 mm) but the stature then comes out up to 18 mm short
     #: (small biases of every part that a misfitted shank used to hide)
     outlier_directions: bool = False
+    #: key-frame elbows placed by a pinch or bend of the arm's chain give the poses only
+    #: the upper arm's direction (not its length) where at least this many key-frame
+    #: elbows were placed where the upper arm's and the forearm's axes meet (the pinch /
+    #: bend elbows lie 1-4 cm too far down the arm: the chain starts below the shoulder,
+    #: where the arm leaves the trunk); 0: always used as joints
+    axes_elbows_min: int = 4
+    #: key-frame hips this fraction of the stature (estimated from the limbs) up the
+    #: thigh's chain past where it leaves the trunk (the crotch), instead of the bottom-up
+    #: skeleton's (a depth of 0.8 thigh radii, too deep on heavy builds); 0 (the
+    #: default): bottom-up's.  0.03 fits the benchmark's four subjects' hips (their
+    #: chains start 0.030 x stature below the true hips); with it the heaviest subject's
+    #: thigh came out +2.8 mm instead of +17.6, its stature -1.0 mm instead of +7.8, but
+    #: the depth radius of its left shank 10.2 % short (9.0 %): off until that is understood
+    hip_depth_stature: float = 0.0
+    #: weight an "axes" elbow (where the two segments' axes meet) by sin^2 of the arm's
+    #: bend in the skeleton-model fit (its error along the arm grows as cot(bend))
+    elbow_bend_weights: bool = True
 
     def __post_init__(self):
         if self.n_key_frames < 1:
@@ -500,7 +520,8 @@ class AcquisitionConfig:
             raise ConfigError(f"[acquisition] stature_search_frac must be in [0, 0.5), got {self.stature_search_frac}")
         if self.stature_steps < 1:
             raise ConfigError(f"[acquisition] stature_steps must be >= 1, got {self.stature_steps}")
-        for name in ("skeleton_iterations", "shape_iterations", "report_frames", "max_frames"):
+        for name in ("skeleton_iterations", "shape_iterations", "report_frames", "max_frames",
+                     "axes_elbows_min"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"[acquisition] {name} must be >= 0, got {getattr(self, name)}")
         if self.frame_stride < 1:
@@ -508,7 +529,7 @@ class AcquisitionConfig:
         if self.tolerance_m < 0:
             raise ConfigError(f"[acquisition] tolerance_m must be >= 0, got {self.tolerance_m}")
         for name in ("joint_zone", "voxel_joint_max_move_m", "robust_voxels", "aspect_weight",
-                     "taper_weight"):
+                     "taper_weight", "hip_depth_stature"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"[acquisition] {name} must be >= 0, got {getattr(self, name)}")
         if not self.voxel_joint_relax > 0:
@@ -811,8 +832,15 @@ _DIRECTION_WEIGHT = 0.5
 
 
 def fit_skeleton_model(joints_kj3: np.ndarray, config: AcquisitionConfig = AcquisitionConfig(),
-                       *, progress=None):
+                       *, progress=None, joint_weights: np.ndarray | None = None,
+                       direction_only: np.ndarray | None = None):
     """Stature search and the pose <-> joint-location loop (paper Figure 9).
+
+    ``joint_weights`` (K, 15), optional: each key-frame joint's weight in the fits (a
+    multiplier of the default weights; e.g. :func:`_elbow_weights`).  ``direction_only``
+    (K, 15) bool, optional: distal joints of long bones (elbow, wrist, knee, ankle) that
+    give the key frame's pose only their bone's direction from the parent joint (a
+    stand-in at the model's bone length, weight ``_DIRECTION_WEIGHT``), not its length.
 
     After the stature search, joints more than max(4 x the median joint error, 6 cm) off
     the best basic skeleton get no weight and frames whose RMS error exceeds 2.5 x the
@@ -833,6 +861,20 @@ def fit_skeleton_model(joints_kj3: np.ndarray, config: AcquisitionConfig = Acqui
     # prior puts it; the bone lengths are not fitted to it
     Udir = np.full_like(Jall, np.nan)             # unit direction parent -> joint
     Adir = np.zeros(Jall.shape[:2], dtype=np.int64)   # the parent joint
+    if direction_only is not None:
+        # joints that tell only their bone's direction (e.g. biased elbows of straight
+        # arms): stand-ins for the poses, no part in the bone lengths
+        parent = {b: a for _r, pairs in _BONES for a, b in pairs}
+        dmask = np.asarray(direction_only, dtype=bool) & valid
+        for j in np.flatnonzero(dmask.any(axis=0)):
+            a = _J[parent[JOINTS[j]]]
+            d = dmask[:, j] & valid[:, a]
+            L = np.linalg.norm(Jraw[:, j] - Jraw[:, a], axis=1)
+            d &= L > 1e-6
+            Udir[d, j] = (Jraw[d, j] - Jraw[d, a]) / L[d, None]
+            Adir[d, j] = a
+        valid &= ~dmask
+        Jall = np.where(valid[..., None], Jall, np.nan)
     # a limb cut short or run long in one frame (a foot or hand lost to the trunk or to
     # the floor): its distal joint is not used where its bone is more than
     # ``bone_outlier_frac`` off the bone's upper-quartile length over the key frames (both sides)
@@ -850,6 +892,8 @@ def fit_skeleton_model(joints_kj3: np.ndarray, config: AcquisitionConfig = Acqui
                 Adir[d, _J[b]] = _J[a]
     Jall = np.where(valid[..., None], Jall, np.nan)
     w = valid.astype(float)
+    if joint_weights is not None:
+        w = w * np.asarray(joint_weights, dtype=np.float64)
     w[:, [_J["r_shoulder"], _J["l_shoulder"]]] *= config.shoulder_weight
     has_dir = np.all(np.isfinite(Udir), axis=2) & ~valid
     H0 = stature_from_limbs(Jall)
@@ -1690,6 +1734,104 @@ def _ankles_from_floor(J: np.ndarray, results: Sequence) -> np.ndarray:
     return J
 
 
+def _elbow_weights(J: np.ndarray, results: Sequence) -> np.ndarray:
+    """(K, 15) weights of the key-frame joints: 1, but sin^2 of the arm's bend for an
+    elbow placed where the upper arm's and forearm's axes meet (skeleton method "axes").
+
+    Such an elbow lies on the forearm's axis (a thin segment, well fitted), but the
+    upper arm's axis is fitted to a heavier segment with phantom volume in the plane of
+    the bend (the crook filled, the trunk near): a sideways offset d of that line slides
+    the meeting point d / sin(bend) along the forearm, d cot(bend) along the upper arm.
+    The weight sin^2(bend) = 1 / (1 + cot^2(bend)) is the inverse of that error's
+    variance (an error along the arm as large as the offset, plus the offset's share
+    cot(bend), in quadrature), 1 at a right angle; on the benchmark's
+    heaviest subject the "axes" elbows of arms bent 35-50 deg lay +27 mm down the arm
+    (median), those bent 50-65 deg +19 mm (paper Section 3, Figure 9's key frames).
+    """
+    K = len(J)
+    w = np.ones((K, len(JOINTS)))
+    for k, r in enumerate(results):
+        methods = getattr(getattr(r, "skeleton", None), "methods", {}) or {}
+        for side in ("r_", "l_"):
+            if methods.get(side + "elbow") != "axes":
+                continue
+            s, e, wr = (J[k, _J[side + n]] for n in ("shoulder", "elbow", "wrist"))
+            u, v = e - s, wr - e
+            nu, nv = float(np.linalg.norm(u)), float(np.linalg.norm(v))
+            if not (np.isfinite(nu) and np.isfinite(nv)) or nu < 1e-6 or nv < 1e-6:
+                continue
+            c = float(np.clip(u @ v / (nu * nv), -1.0, 1.0))
+            w[k, _J[side + "elbow"]] = max(1.0 - c * c, 0.05)
+    return w
+
+
+def _hips_from_stature(J: np.ndarray, results: Sequence, depth_m: float) -> np.ndarray:
+    """Key-frame hips ``depth_m`` metres up the thigh's chain past where it starts.
+
+    A leg's chain starts where the thigh leaves the trunk's voxels, at the crotch; the
+    hip joint centre lies a height above it that scales with the body's size, not with
+    the thigh's girth.  The bottom-up skeleton puts it :data:`mocap.core.skeleton.JOINT_DEPTH`
+    thigh radii up the extrapolated curve, which puts heavy builds' hips too deep: on
+    the benchmark's four subjects (1.58-1.92 m, build 0.9-1.25) the chains started
+    47-59 mm below the true hips, 0.030 x stature each (+-0.001), while the radius rule's
+    hips lay from 4 mm too low (thin) to 11 mm too high (heavy), and the fitted thighs
+    took that error.  The pelvis is the hips' midpoint again (paper Section 3).
+
+    Parameters
+    ----------
+    J : (K, 15, 3) key-frame joints, metres (a copy is returned)
+    results : the K key frames' bottom-up results (their registered leg chains and
+        skeleton curves)
+    depth_m : float
+        Metres (``hip_depth_stature`` x the stature estimate).
+    """
+    from .skeleton import proximal_joint
+
+    J = np.array(J)
+    for k, r in enumerate(results):
+        reg = getattr(r, "registration", None)
+        curves = getattr(getattr(r, "skeleton", None), "curves", None) or {}
+        if reg is None or not getattr(reg, "ok", False):
+            continue
+        for side in ("r_", "l_"):
+            ch, curve = reg.chain_of.get(side + "leg"), curves.get(side + "leg")
+            if ch is None or curve is None or len(curve) < 3:
+                continue
+            J[k, _J[side + "hip"]] = proximal_joint(ch, curve, depth_m)
+        J[k, _J["pelvis"]] = 0.5 * (J[k, _J["r_hip"]] + J[k, _J["l_hip"]])
+    return J
+
+
+def _direction_only_elbows(results: Sequence, min_axes: int) -> np.ndarray:
+    """(K, 15) bool: key-frame elbows placed by a pinch or a bend of the arm's chain,
+    where at least ``min_axes`` key-frame elbows (both arms together) were placed where
+    the axes of the upper arm and forearm meet (skeleton method "axes"); all False
+    with fewer, or ``min_axes`` 0.  They give the key frames' poses the upper arm's
+    direction only, not its length (:func:`fit_skeleton_model`'s ``direction_only``).
+
+    A pinch or bend elbow is searched around the elbow's anthropometric fraction of the
+    chain, and the chain starts where the arm leaves the trunk's voxels, 1-26 cm below
+    the shoulder: on the benchmark's four subjects such elbows lay 14-40 mm (median)
+    too far down the arm, against -7..+5 mm for the "axes" elbows of the three lighter
+    subjects (paper Section 3, the key-frame skeletons of Figure 9).  Their direction
+    from the shoulder is still the upper arm's (a straight arm's elbow lies on it):
+    left out altogether, a straight arm's elbow would be held in the pose fit by the
+    wrist alone.
+    """
+    names = ("r_elbow", "l_elbow")
+    out = np.zeros((len(results), len(JOINTS)), dtype=bool)
+    if min_axes <= 0:
+        return out
+    meth = [getattr(getattr(r, "skeleton", None), "methods", {}) or {} for r in results]
+    n_axes = sum(1 for m in meth for n in names if m.get(n) == "axes")
+    if n_axes < min_axes:
+        return out
+    for k, m in enumerate(meth):
+        for n in names:
+            out[k, _J[n]] = m.get(n) in ("pinch", "bend")
+    return out
+
+
 def _acquire(results, config, progress, frame_numbers, views=None) -> Acquisition:
     rejected = _rejections(results)
     keys = select_key_frames(results, config.n_key_frames)
@@ -1706,12 +1848,21 @@ def _acquire(results, config, progress, frame_numbers, views=None) -> Acquisitio
         for name, how in methods.items():
             if how == "ratio" and name in ("r_elbow", "l_elbow", "r_knee", "l_knee"):
                 J[k, _J[name]] = np.nan
+    dir_only = _direction_only_elbows(kres, config.axes_elbows_min)
+    kept = J[dir_only]
+    J[dir_only] = np.nan            # lengths (the stature estimates) without them
+    if config.hip_depth_stature > 0:
+        J = _hips_from_stature(J, kres, config.hip_depth_stature * stature_from_limbs(J))
     foot_h = None
     if config.floor_ankles:
         # the soles lie as far below the ankles as the ankles were put above the floor
         foot_h = _AR["ankle_height"] * stature_from_limbs(J)
         J = _ankles_from_floor(J, kres)
-    model, poses, skel_rms, H0, hist_s, keep = fit_skeleton_model(J, config, progress=progress)
+    J[dir_only] = kept
+    jw = _elbow_weights(J, kres) if config.elbow_bend_weights else None
+    model, poses, skel_rms, H0, hist_s, keep = fit_skeleton_model(J, config, progress=progress,
+                                                                  joint_weights=jw,
+                                                                  direction_only=dir_only)
     if not keep.all():
         rejected = dict(rejected)
         rejected["skeleton far from any body-model pose (key frame dropped)"] = int((~keep).sum())

@@ -22,7 +22,11 @@ Joints along a curve are placed where the body says a joint is:
 * at a clearly bent elbow or knee, the joint is where the axes of its two segments meet:
   lines fitted to the curve on either side, leaving out a joint zone of
   :data:`JOINT_ZONE` limb radii around the joint (where the two segments' voxels mix and
-  the curve rounds the corner), refined a few times (:func:`_axes_joint`);
+  the curve rounds the corner), refined a few times (:func:`_axes_joint`); at an elbow
+  the upper arm's line is moved sideways onto the axis where its voxels' chords across
+  the plane of the bend are longest (:func:`_chord_line`): a visual hull's phantom volume
+  in that plane (the crook filled, a heavy arm merged with the trunk in some views) pulls
+  the slices' centroids towards the crook, and the elbow down the arm;
 * at a located ("axes") elbow, the wrist is :data:`WRIST_FROM_ELBOW` of the way from the
   elbow to the chain's tip (method "tip"), replacing a chain-fraction or pinch estimate:
   the hand always ends the chain while the trunk hides 10-25 cm of a hanging upper arm
@@ -47,12 +51,16 @@ from .body_model import ANTHROPOMETRIC_RATIOS as _AR
 from .body_model import JOINTS
 from .chains import CHAINS, Chain, Registration
 
-__all__ = ["Skeleton", "skeleton_from_registration", "JOINT_FRACTIONS"]
+__all__ = ["Skeleton", "skeleton_from_registration", "JOINT_FRACTIONS", "proximal_joint"]
 
 JOINT_DEPTH = 0.8
 #: half-width of the joint zone left out of the segments' axis fits, in limb radii
 JOINT_ZONE = 1.5
 NECK_FROM_TRUNK = False
+#: a bent limb's proximal segment axis is put where its voxels' chords across the bend
+#: plane are longest, each column of voxels weighted by its chord to this power
+#: (:func:`_chord_line`)
+CHORD_POWER = 8.0
 
 _ARM = _AR["upper_arm_length"] + _AR["forearm_length"] + _AR["hand_length"]
 _LEG = _AR["thigh_length"] + _AR["shank_length"] + _AR["foot_length"]
@@ -130,6 +138,14 @@ def _proximal_end(ch: Chain, curve: np.ndarray, beyond: float) -> np.ndarray:
     return coef[0] - beyond * coef[1] / max(float(np.linalg.norm(coef[1])), 1e-12)
 
 
+def proximal_joint(ch: Chain, curve: np.ndarray, depth_m: float) -> np.ndarray:
+    """(3,) the chain's skeleton curve extrapolated ``depth_m`` metres past its proximal
+    end (where the limb leaves the trunk's voxels) into the body: the proximal joint at
+    a chosen depth (the skeleton's own is :data:`JOINT_DEPTH` limb radii; model
+    acquisition places the hips from the stature instead)."""
+    return _proximal_end(ch, curve, beyond=float(depth_m))
+
+
 def _line_fit(ch: Chain, curve: np.ndarray, f0: float, f1: float):
     """(point, unit direction) of a line fitted to the curve between two fractions."""
     s = ch.slice_position
@@ -158,8 +174,68 @@ def _slice_radius(ch: Chain, voxel_size: float) -> np.ndarray:
     return np.sqrt(ch.counts.astype(float) * voxel_size ** 2 / math.pi)
 
 
+def _chord_line(P: np.ndarray, line, normal: np.ndarray, voxel_size: float):
+    """A bent limb's proximal segment axis from its voxels' chords across the bend
+    plane: ``line`` (point, unit direction; the segment's centroid line) moved sideways
+    onto the chord-weighted axis, its direction kept.  None with fewer than 3 slabs.
+
+    The visual hull of a bent limb holds phantom volume in the plane of the bend (the
+    crook between the segments is filled, and a heavy upper arm near the trunk merges
+    with it in the views along that plane), so the slices' centroids, and a line fitted
+    to them, lie off the segment's axis towards the crook (1-2 cm on the benchmark's
+    heaviest arms); the point where the two segments' lines meet then slides along the
+    forearm, the elbow 2-3 cm down the arm.  Across the bend plane (along its normal) the
+    cameras bound the limb well, and the hull's chord that way is longest through the
+    limb's axis (a round cross-section's widest chord is its diameter; the phantom wedges
+    thin out away from the limb).  So in slabs one voxel thick along the line the voxels
+    are binned in columns one voxel wide across it in the bend plane, each column
+    weighted by its chord along the normal to the power :data:`CHORD_POWER`: the weighted
+    mean column and chord midpoint are the slab's axis point.  Only the line's offset is
+    taken from them (their mean, slabs weighted by voxels): lines fitted through them
+    tilted by the partial slabs at the segment's ends and put thin arms' elbows 1-2 cm
+    up the arm (paper Section 3: the skeleton from registered voxels).
+    """
+    c, a = line
+    n = normal - a * float(normal @ a)
+    nn = float(np.linalg.norm(n))
+    if nn < 1e-9 or len(P) < 9:
+        return None
+    n = n / nn
+    e = np.cross(n, a)
+    Q = P - c
+    x, y, z = Q @ a, Q @ e, Q @ n
+    ix = np.floor(x / voxel_size).astype(np.int64)
+    iy = np.round(y / voxel_size).astype(np.int64)
+    key = (ix - ix.min()) * (int(iy.max() - iy.min()) + 1) + (iy - iy.min())
+    uk, inv = np.unique(key, return_inverse=True)
+    zmin = np.full(uk.size, np.inf)
+    zmax = np.full(uk.size, -np.inf)
+    np.minimum.at(zmin, inv, z)
+    np.maximum.at(zmax, inv, z)
+    cnt = np.bincount(inv, minlength=uk.size).astype(float)
+    ymean = np.bincount(inv, weights=y, minlength=uk.size) / cnt
+    col_ix = np.zeros(uk.size, dtype=np.int64)
+    col_ix[inv] = ix
+    w = (zmax - zmin + voxel_size) ** CHORD_POWER
+    zmid = 0.5 * (zmin + zmax)
+    slabs, sinv = np.unique(col_ix, return_inverse=True)
+    W = np.bincount(sinv, weights=w)
+    ya = np.bincount(sinv, weights=w * ymean) / W
+    za = np.bincount(sinv, weights=w * zmid) / W
+    # the end slabs are partial cross-sections (the segment's voxels are cut off by
+    # chain position, not by planes across the line): only slabs holding at least half
+    # the median slab's voxels, weighted by their voxels
+    ns = np.bincount(sinv, weights=cnt)
+    keep = ns >= 0.5 * float(np.median(ns))
+    if keep.sum() < 3:
+        return None
+    sw = ns[keep] / ns[keep].sum()
+    off = float(sw @ ya[keep]) * e + float(sw @ za[keep]) * n
+    return c + off, a
+
+
 def _axes_joint(ch: Chain, curve: np.ndarray, joint: np.ndarray, s_lo: float, s_hi: float,
-                voxel_size: float, rounds: int = 3):
+                voxel_size: float, rounds: int = 3, voxel_centres: np.ndarray | None = None):
     """A bent limb's interior joint where the axes of its two segments meet, the axes
     fitted to the curve on either side of the joint with the joint zone left out.
 
@@ -184,8 +260,13 @@ def _axes_joint(ch: Chain, curve: np.ndarray, joint: np.ndarray, s_lo: float, s_
         win = np.abs(s - sj) < 0.1
         r = float(np.median(rad[win])) if win.any() else float(np.median(rad))
         m = max(2.0 * voxel_size, JOINT_ZONE * r)
-        q = _line_meet(_line_fit_s(ch, curve, s_lo, sj - m), _line_fit_s(ch, curve, sj + m, s_hi),
-                       joint)
+        l1, l2 = _line_fit_s(ch, curve, s_lo, sj - m), _line_fit_s(ch, curve, sj + m, s_hi)
+        if voxel_centres is not None and l1 is not None and l2 is not None:
+            # the proximal segment's axis from its chords across the bend plane
+            sel = (ch.position >= s_lo) & (ch.position <= sj - m)
+            l1c = _chord_line(voxel_centres[ch.nodes[sel]], l1, np.cross(l1[1], l2[1]), voxel_size)
+            l1 = l1 if l1c is None else l1c
+        q = _line_meet(l1, l2, joint)
         if q is None:
             break
         p = q
@@ -194,7 +275,8 @@ def _axes_joint(ch: Chain, curve: np.ndarray, joint: np.ndarray, s_lo: float, s_
 
 
 def _bent_joint(ch: Chain, curve: np.ndarray, joint: np.ndarray, distal: np.ndarray, mid: str,
-                end: str, length: float, r_base: float, voxel_size: float):
+                end: str, length: float, r_base: float, voxel_size: float,
+                voxel_centres: np.ndarray | None = None):
     """Elbow or knee (``mid``) where the axes of the limb's two segments meet: lines fitted
     at fixed fractions of the chain first, then refined with the joint zone left out of
     both (:func:`_axes_joint`); None when the limb is too straight to tell."""
@@ -202,7 +284,8 @@ def _bent_joint(ch: Chain, curve: np.ndarray, joint: np.ndarray, distal: np.ndar
     p = _line_meet(_line_fit(ch, curve, 0.08, fm - 0.06), _line_fit(ch, curve, fm + 0.06, fe - 0.04), joint)
     if p is None:
         return None
-    q = _axes_joint(ch, curve, p, 0.05 * length, _end_s(ch, curve, distal, r_base), voxel_size)
+    q = _axes_joint(ch, curve, p, 0.05 * length, _end_s(ch, curve, distal, r_base), voxel_size,
+                    voxel_centres=voxel_centres)
     return p if q is None else q
 
 
@@ -345,7 +428,7 @@ def skeleton_from_registration(reg: Registration, voxel_centres: np.ndarray,
             for jn in ("elbow", "wrist"):
                 J[idx[side + jn]], methods[side + jn] = _interior_joint(ch, curve, frac(jn))
             p = _bent_joint(ch, curve, J[idx[side + "elbow"]], J[idx[side + "wrist"]], "elbow", "wrist",
-                            L, r_base, voxel_size)
+                            L, r_base, voxel_size, voxel_centres)
             if p is not None:
                 J[idx[side + "elbow"]], methods[side + "elbow"] = p, "axes"
                 if methods[side + "wrist"] in ("ratio", "pinch"):
@@ -355,6 +438,8 @@ def skeleton_from_registration(reg: Registration, voxel_centres: np.ndarray,
             methods[side + "hip"] = "end"
             for jn in ("knee", "ankle"):
                 J[idx[side + jn]], methods[side + jn] = _interior_joint(ch, curve, frac(jn))
+            # (the thigh's centroid line is used as it is: on the benchmark's bodies it
+            # passed 2-9 mm from the knee, the chord axis moved the knees no closer)
             p = _bent_joint(ch, curve, J[idx[side + "knee"]], J[idx[side + "ankle"]], "knee", "ankle",
                             L, r_base, voxel_size)
             if p is not None:

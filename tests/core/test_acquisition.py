@@ -494,3 +494,106 @@ def test_boundary_voxel_depth_follows_the_surface_normal():
         pred = A._voxel_depths(m, pose, fv, 0.5 * h).mean()
         assert abs(pred - true_depth) < 0.0008, (rv, pred, true_depth)
         assert 0.5 * h - true_depth > 0.0012, (rv, true_depth)
+
+
+def test_pinch_and_bend_elbows_give_only_directions_where_axes_elbows_were_found(model):
+    """Bottom-up elbows found by a pinch or bend of the chain lie too far down the arm
+    (the chain starts below the shoulder); with enough "axes" elbows (where the two
+    segments' axes meet) they give the poses only the upper arm's direction: the upper
+    arm comes out its true length, and their frames' elbows are still where they are."""
+    J_ = {n: i for i, n in enumerate(A.JOINTS)}
+    poses = key_poses(model, 8, seed=21)
+    T = np.stack([model.joints(p) for p in poses])
+    J = T.copy()
+    results = []
+    for k in range(len(poses)):
+        how = "axes" if k % 2 == 0 else ("pinch" if k % 4 == 1 else "bend")
+        methods = {"r_elbow": how, "l_elbow": how, "r_knee": "pinch", "l_knee": "pinch"}
+        if how != "axes":
+            for side in ("r_", "l_"):
+                s, e = J[k, J_[side + "shoulder"]], J[k, J_[side + "elbow"]]
+                J[k, J_[side + "elbow"]] = e + 0.03 * (e - s) / np.linalg.norm(e - s)
+        results.append(SimpleNamespace(skeleton=SimpleNamespace(methods=methods)))
+    mask = A._direction_only_elbows(results, 4)
+    odd = np.arange(len(poses)) % 2 == 1
+    assert np.array_equal(mask[:, J_["r_elbow"]], odd) and np.array_equal(mask[:, J_["l_elbow"]], odd)
+    assert mask.sum() == 2 * odd.sum()                       # knees are not touched
+    # too few axes elbows (or min_axes 0): none
+    assert not A._direction_only_elbows(results, 9).any()
+    assert not A._direction_only_elbows(results, 0).any()
+    true_ua = model.bone_lengths["r_upper_arm"]
+    cfg = A.AcquisitionConfig(stature_steps=3, skeleton_iterations=4)
+    biased = A.fit_skeleton_model(J, cfg)[0].bone_lengths["r_upper_arm"]
+    fitted, fposes = A.fit_skeleton_model(J, cfg, direction_only=mask)[:2]
+    assert biased - true_ua > 0.008
+    assert abs(fitted.bone_lengths["r_upper_arm"] - true_ua) < 0.004
+    E = np.stack([fitted.joints(p) for p in fposes])
+    for k in np.flatnonzero(odd):
+        for side in ("r_", "l_"):
+            assert np.linalg.norm(E[k, J_[side + "elbow"]] - T[k, J_[side + "elbow"]]) < 0.02
+
+
+def test_joint_method_thresholds_are_validated():
+    for bad in ({"axes_elbows_min": -1},):
+        with pytest.raises(ConfigError):
+            A.AcquisitionConfig(**bad)
+
+
+def test_axes_elbows_are_weighted_by_the_arms_bend():
+    """An "axes" elbow's weight is sin^2 of the bend (its error along the arm grows as
+    cot(bend)); other joints and elbows placed otherwise keep weight 1."""
+    J_ = {n: i for i, n in enumerate(A.JOINTS)}
+    J = np.zeros((2, len(A.JOINTS), 3))
+    for k, bend in enumerate((90.0, 30.0)):
+        for side, x in (("r_", -1.0), ("l_", 1.0)):
+            J[k, J_[side + "shoulder"]] = (0.2 * x, 0.0, 1.4)
+            J[k, J_[side + "elbow"]] = (0.2 * x, 0.0, 1.1)           # upper arm straight down
+            b = np.radians(bend)
+            J[k, J_[side + "wrist"]] = J[k, J_[side + "elbow"]] + 0.25 * np.array(
+                [0.0, -np.sin(b), -np.cos(b)])
+    results = [SimpleNamespace(skeleton=SimpleNamespace(methods={"r_elbow": "axes", "l_elbow": "pinch"}))
+               for _ in range(2)]
+    w = A._elbow_weights(J, results)
+    assert w[0, J_["r_elbow"]] == pytest.approx(1.0)
+    assert w[1, J_["r_elbow"]] == pytest.approx(0.25)
+    assert np.all(w[:, J_["l_elbow"]] == 1.0)
+    mask = np.ones(len(A.JOINTS), dtype=bool)
+    mask[J_["r_elbow"]] = False
+    assert np.all(w[:, mask] == 1.0)
+
+
+def test_hips_from_the_stature_do_not_depend_on_the_build():
+    """The thigh's chain starts at the crotch, a height below the hip joint that scales
+    with the body's size: hips placed 0.03 x stature up the chain are off by about the
+    same along the thigh for a thin and a heavy build, where the bottom-up depth of 0.8
+    thigh radii puts the thin build's hips ~2 cm too low and the heavy build's too high."""
+    from mocap.core.chains import find_chains, register
+    from mocap.core.eigenspace import laplacian_eigenmap, voxel_graph
+    from mocap.core.skeleton import skeleton_from_registration
+
+    J_ = {n: i for i, n in enumerate(A.JOINTS)}
+    bias_bu, bias_new = [], []
+    for stature, build in ((1.6, 0.85), (1.92, 1.25)):
+        body = default_model(stature, build)
+        eb, en = [], []
+        for pose in key_poses(body, 2, seed=5, voxel_size=0.02):
+            vox, _ = voxelize_body(body, pose, 0.02)
+            g = voxel_graph(vox, max_gap_m=0.15, min_component=4)
+            emap = laplacian_eigenmap(g, dims=6)
+            reg = register(find_chains(emap), emap)
+            assert reg.ok, reg.reason
+            sk = skeleton_from_registration(reg, g.voxels.centres, 0.02)
+            r = SimpleNamespace(registration=reg, skeleton=sk)
+            Jn = A._hips_from_stature(sk.joints[None], [r], 0.03 * stature)[0]
+            T = body.joints(pose)
+            for side in ("r_", "l_"):
+                hip, knee = T[J_[side + "hip"]], T[J_[side + "knee"]]
+                u = (knee - hip) / np.linalg.norm(knee - hip)
+                eb.append(float((sk.joints[J_[side + "hip"]] - hip) @ u))
+                en.append(float((Jn[J_[side + "hip"]] - hip) @ u))
+            assert np.allclose(Jn[J_["pelvis"]], 0.5 * (Jn[J_["r_hip"]] + Jn[J_["l_hip"]]))
+        bias_bu.append(np.mean(eb))
+        bias_new.append(np.mean(en))
+    assert abs(bias_bu[0] - bias_bu[1]) > 0.015
+    assert abs(bias_new[0] - bias_new[1]) < 0.01
+    assert max(abs(b) for b in bias_new) < 0.012

@@ -124,3 +124,31 @@ def test_wrist_from_a_located_elbow_and_the_fingertips(elbow):
         along = float((sk.joint(side + "wrist") - w) @ ((w - e) / np.linalg.norm(w - e)))
         assert abs(along) < 0.015, (side, along)
         assert np.linalg.norm(sk.joint(side + "wrist") - w) < 0.025, side
+
+
+def test_chord_axis_ignores_phantom_volume_in_the_bend_plane():
+    """A heavy segment's hull with phantom volume on one side in the plane of the bend
+    (the crook filled; a wedge that thins away from the limb): the slices' centroid
+    line lies ~2 cm off the axis that way, the chord-weighted axis within 6 mm."""
+    from mocap.core.skeleton import _chord_line
+
+    h, r = 0.02, 0.06
+    g = np.arange(-15, 16)
+    X, Y, Z = np.meshgrid(np.arange(0, 13), g, g, indexing="ij")
+    P = h * np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=1).astype(float)
+    limb = Y.ravel() ** 2 + Z.ravel() ** 2 <= 9                # radius 3 voxels
+    # phantom wedge on the +y side of the bend plane (z = 0): 8 cm deep, thinning out
+    depth = Y.ravel() - 3
+    wedge = (depth > 0) & (depth <= 4) & (np.abs(Z.ravel()) <= 2 - depth // 2)
+    V = P[limb | wedge]
+    c = V.mean(axis=0)
+    assert c[1] > 0.01                                   # the centroid is pulled aside
+    line = _chord_line(V, (c, np.array([1.0, 0.0, 0.0])), np.array([0.0, 0.0, 1.0]), h)
+    assert line is not None
+    p, d = line
+    assert abs(p[1]) < 0.006 and abs(p[2]) < 0.003
+    assert np.allclose(d, [1.0, 0.0, 0.0])
+    # a round limb without phantom: the axis stays where it is
+    line = _chord_line(P[limb], (P[limb].mean(axis=0), np.array([1.0, 0.0, 0.0])),
+                       np.array([0.0, 0.0, 1.0]), h)
+    assert np.linalg.norm(line[0][1:]) < 0.002
