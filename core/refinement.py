@@ -420,11 +420,14 @@ def reseen_background(prep, model: BodyModel, track_result, config: RefinementCo
         m = rasterize(prep.rig[c], meshes[k].vertices, meshes[k].faces, meshes[k].face_segment).label >= 0
         return cv2.dilate(m.astype(np.uint8), ker).astype(bool) if cfg.background_margin_px else m
 
-    # pass 1: where the subject goes; pass 2: the frames' values there
+    # pass 1: where the subject goes (the masks kept as bits); pass 2: the frames' values there
     union = {c: np.zeros(prep.rig[c].size[::-1], bool) for c in cams}
+    bits = {c: [] for c in cams}
     for k in range(len(use)):
         for c in cams:
-            union[c] |= covered(c, k)
+            m = covered(c, k)
+            union[c] |= m
+            bits[c].append(np.packbits(m))
     pix = {c: np.nonzero(union[c]) for c in cams}
     samples = {c: np.empty((len(use), pix[c][0].size) + models[c].mean.shape[2:], np.uint8) for c in cams}
     cov = {c: np.empty((len(use), pix[c][0].size), bool) for c in cams}
@@ -435,7 +438,8 @@ def reseen_background(prep, model: BodyModel, track_result, config: RefinementCo
             g = np.asarray(channel_gains(imgs[c], models[c].mean), np.float32)
             v = imgs[c][ys, xs].astype(np.float32) / (g if imgs[c].ndim == 3 else g[0])
             samples[c][k] = np.clip(np.rint(v), 0, 255).astype(np.uint8)
-            cov[c][k] = covered(c, k)[ys, xs]
+            h, w = union[c].shape
+            cov[c][k] = np.unpackbits(bits[c][k], count=h * w).reshape(h, w).view(bool)[ys, xs]
         if progress is not None:
             progress((k + 1) / len(use), f"background: frame {int(track_result.frames[i])}")
     seen = {}
