@@ -371,7 +371,7 @@ def load_background_changes(path: Path, models):
             mean, sigma = m.mean.copy(), m.sigma.copy()
             mean[ys, xs], sigma[ys, xs] = z[f"mean{c}"], z[f"sigma{c}"]
             out[c] = replace(m, mean=mean, sigma=sigma)
-        if any(k[3:].isdigit() and int(k[3:]) >= len(models) for k in z.files if k.startswith("ys")):
+        if any(k[2:].isdigit() and int(k[2:]) >= len(models) for k in z.files if k.startswith("ys")):
             return None
     return out
 

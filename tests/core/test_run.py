@@ -108,3 +108,5 @@ def test_background_corrections_round_trip_and_refuse_another_background(tmp_pat
     other = list(base)
     other[1] = replace(base[1], mean=base[1].mean + 1.0)
     assert load_background_changes(path, other) is None
+    # made for a rig with more cameras than this one: refused too
+    assert load_background_changes(path, base[:1]) is None
