@@ -155,10 +155,10 @@ class TrackingConfig:
     #: get the flag "touching" in poses.json
     subject_masks: bool = True
     #: track(): when the track only holds (``steady_frames`` frames in a row at
-    #: min_confidence or more) after a poorer start, the start is tracked again backwards
-    #: from there, and its frames take those poses if they explain the silhouettes better
-    #: on average (a wrong first pose, e.g. the arms swapped, that a re-initialisation
-    #: corrected later); 0 = off
+    #: min_confidence or more) after a poorer start, or after a re-initialisation, the
+    #: start is tracked again backwards from there, and its frames take those poses unless
+    #: their mean confidence is more than 0.01 lower (a wrong first pose, e.g. the body
+    #: turned the wrong way round, that a re-initialisation corrected later); 0 = off
     steady_frames: int = 8
 
     def __post_init__(self):
@@ -773,9 +773,9 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
     track starts at the first frame the bottom-up stages register, and the frames before
     it are then tracked backwards from there (the tracker is symmetric in time), so they
     get poses too instead of staying "failed".  Likewise a poor start that the track only
-    recovers from later (``steady_frames``) is tracked again
-    backwards from where the track holds (or from a re-initialisation after which it
-    holds, :func:`restart_points`), and kept unless that explains the silhouettes worse.
+    recovers from later (``steady_frames``) is tracked again backwards from where the
+    track holds (or from a re-initialisation after which it holds, :func:`restart_points`),
+    and kept unless that explains the silhouettes clearly worse.
     """
     from .bottomup import bottom_up as run_bottom_up
     from .pipeline import prefetch_frames
