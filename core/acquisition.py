@@ -461,8 +461,10 @@ class AcquisitionConfig:
     #: body's cross-section shape, for directions no silhouette bounds
     aspect_weight: float = 0.003
     #: voxel-model fit: pull (metres of residual per unit of taper s) towards the
-    #: average body's taper of each segment
-    taper_weight: float = 0.002
+    #: average body's taper of each segment (0.002 left the benchmark's heaviest shanks
+    #: at taper -0.1 instead of -0.45, their radii 10-12 % small, once the raised feet's
+    #: shanks were posed right; 0.006: radii within 8 %)
+    taper_weight: float = 0.006
     #: hull loss: a limb's tight voxel's residual is its distance from the segment's axis
     #: along the normal of the silhouette plane that bounds it, less the cross-section's
     #: extent that way (false: along the voxel's own direction, which overestimates the
@@ -484,6 +486,10 @@ class AcquisitionConfig:
     #: of failing (said in the summary: "default model"); false (the default): raise
     #: AcquisitionError, saying how many frames registered and why the others did not
     fallback_default_model: bool = False
+    #: with ``floor_ankles`` and at least this many key-frame ankles put above the floor
+    #: (flat feet), the other ankles (raised feet) give the poses only the shank's
+    #: direction, not its length (:func:`_direction_only_ankles`); 0: all used as joints
+    floor_ankles_min: int = 4
     #: a key-frame distal joint dropped by ``bone_outlier_frac`` still gives its bone's
     #: direction to the key frame's pose (a stand-in at the model's bone length; the bone
     #: lengths are not fitted to it): a limb whose distal joint is lost is not left
@@ -521,7 +527,7 @@ class AcquisitionConfig:
         if self.stature_steps < 1:
             raise ConfigError(f"[acquisition] stature_steps must be >= 1, got {self.stature_steps}")
         for name in ("skeleton_iterations", "shape_iterations", "report_frames", "max_frames",
-                     "axes_elbows_min"):
+                     "axes_elbows_min", "floor_ankles_min"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"[acquisition] {name} must be >= 0, got {getattr(self, name)}")
         if self.frame_stride < 1:
@@ -1693,7 +1699,14 @@ def acquire(results: Sequence, config: AcquisitionConfig = AcquisitionConfig(), 
 
 
 def _ankles_from_floor(J: np.ndarray, results: Sequence) -> np.ndarray:
-    """Key-frame ankles of feet standing on the floor, from the floor.
+    """Key-frame ankles of feet standing on the floor, from the floor
+    (:func:`_floored_ankles`' joints)."""
+    return _floored_ankles(J, results)[0]
+
+
+def _floored_ankles(J: np.ndarray, results: Sequence) -> tuple[np.ndarray, np.ndarray]:
+    """Key-frame ankles of feet standing on the floor, from the floor: (joints (K, 15, 3)
+    metres, a copy; (K, 15) bool, the ankles so placed).
 
     The visual hull swells above the foot (the wedge between the shin and the toes that
     no camera sees into), which lifts the bottom-up ankle.  Where a leg's lowest voxel
@@ -1703,6 +1716,7 @@ def _ankles_from_floor(J: np.ndarray, results: Sequence) -> np.ndarray:
     the floor, if that moves it by less than 8 cm.
     """
     J = np.array(J)
+    floored = np.zeros(J.shape[:2], dtype=bool)
     h = float(results[0].voxels.voxel_size)
     floor = min(float(r.voxels.centres[:, 2].min()) for r in results) - 0.5 * h
     H = stature_from_limbs(J)
@@ -1731,7 +1745,30 @@ def _ankles_from_floor(J: np.ndarray, results: Sequence) -> np.ndarray:
             cand = a + u * t
             if np.linalg.norm(cand - b) < 0.08:
                 J[k, _J[ankle]] = cand
-    return J
+                floored[k, _J[ankle]] = True
+    return J, floored
+
+
+def _direction_only_ankles(J: np.ndarray, floored: np.ndarray, min_floored: int) -> np.ndarray:
+    """(K, 15) bool: the key-frame ankles that give the poses only the shank's direction.
+
+    With at least ``min_floored`` ankles put above the floor (``floored``, flat feet:
+    :func:`_floored_ankles`), every other ankle that has a located knee: a raised foot
+    (hanging below a bent knee, or lifted) lies across the leg's chain, so the chain ends
+    a few cm past the ankle and the ankle placed at its anthropometric fraction of the
+    chain falls short along the shank.  On the benchmark's subjects (knees bent up to
+    60 deg) those ankles lay a median 2-17 cm short, and the shanks fitted to them were
+    left straight in the raised frames' poses (the ankle an outlier) and short; their
+    direction from the knee is still the shank's (bottom-up puts the ankle on the
+    shank's axis).  All False with fewer floored ankles or ``min_floored`` 0.
+    """
+    out = np.zeros(floored.shape, dtype=bool)
+    if min_floored <= 0 or int(floored.sum()) < min_floored:
+        return out
+    ok = np.all(np.isfinite(J), axis=2)
+    for knee, ankle in (("r_knee", "r_ankle"), ("l_knee", "l_ankle")):
+        out[:, _J[ankle]] = ok[:, _J[ankle]] & ok[:, _J[knee]] & ~floored[:, _J[ankle]]
+    return out
 
 
 def _elbow_weights(J: np.ndarray, results: Sequence) -> np.ndarray:
@@ -1849,7 +1886,7 @@ def _acquire(results, config, progress, frame_numbers, views=None) -> Acquisitio
             if how == "ratio" and name in ("r_elbow", "l_elbow", "r_knee", "l_knee"):
                 J[k, _J[name]] = np.nan
     dir_only = _direction_only_elbows(kres, config.axes_elbows_min)
-    kept = J[dir_only]
+    kept = np.where(dir_only[..., None], J, np.nan)
     J[dir_only] = np.nan            # lengths (the stature estimates) without them
     if config.hip_depth_stature > 0:
         J = _hips_from_stature(J, kres, config.hip_depth_stature * stature_from_limbs(J))
@@ -1857,8 +1894,11 @@ def _acquire(results, config, progress, frame_numbers, views=None) -> Acquisitio
     if config.floor_ankles:
         # the soles lie as far below the ankles as the ankles were put above the floor
         foot_h = _AR["ankle_height"] * stature_from_limbs(J)
-        J = _ankles_from_floor(J, kres)
-    J[dir_only] = kept
+        J, floored = _floored_ankles(J, kres)
+        loose = _direction_only_ankles(J, floored, config.floor_ankles_min)
+        kept = np.where(loose[..., None], J, kept)
+        dir_only = dir_only | loose
+    J = np.where(dir_only[..., None], kept, J)
     jw = _elbow_weights(J, kres) if config.elbow_bend_weights else None
     model, poses, skel_rms, H0, hist_s, keep = fit_skeleton_model(J, config, progress=progress,
                                                                   joint_weights=jw,

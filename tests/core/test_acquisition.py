@@ -534,7 +534,7 @@ def test_pinch_and_bend_elbows_give_only_directions_where_axes_elbows_were_found
 
 
 def test_joint_method_thresholds_are_validated():
-    for bad in ({"axes_elbows_min": -1},):
+    for bad in ({"axes_elbows_min": -1}, {"floor_ankles_min": -1}):
         with pytest.raises(ConfigError):
             A.AcquisitionConfig(**bad)
 
@@ -597,3 +597,46 @@ def test_hips_from_the_stature_do_not_depend_on_the_build():
     assert abs(bias_bu[0] - bias_bu[1]) > 0.015
     assert abs(bias_new[0] - bias_new[1]) < 0.01
     assert max(abs(b) for b in bias_new) < 0.012
+
+
+def test_raised_feet_ankles_give_only_the_shanks_direction(model):
+    """Bottom-up puts a raised foot's ankle short along the shank (the foot hangs across
+    the leg's chain, which ends just past the ankle).  With enough ankles put above the
+    floor (flat feet) the others give the poses only the shank's direction: the shank
+    comes out its true length and the raised frames' shanks still point where they do;
+    used as joints they shorten the shank (the real hulls' 10-30 cm short ankles are
+    dropped as outliers, the few-cm ones are not)."""
+    from mocap.core.bottomup import pose_from_angles
+    J_ = {n: i for i, n in enumerate(A.JOINTS)}
+    poses = list(key_poses(model, 6, seed=8))
+    for flex, knee in ((20, 60), (35, 50), (10, 70), (25, 65)):
+        poses.append(pose_from_angles(model, {"r_hip_flex": flex, "r_knee": knee,
+                                              "l_arm_down": 40, "r_arm_down": 40}))
+    T = np.stack([model.joints(p) for p in poses])
+    J = T.copy()
+    k, a = J_["r_knee"], J_["r_ankle"]
+    raised = np.arange(len(poses)) >= 6
+    # the raised ankles 10 % (4 cm) short along the shank
+    J[raised, a] = J[raised, k] + 0.9 * (J[raised, a] - J[raised, k])
+    floored = np.zeros(J.shape[:2], dtype=bool)
+    floored[~raised, a] = True
+    floored[:, J_["l_ankle"]] = True
+    mask = A._direction_only_ankles(J, floored, 4)
+    assert np.array_equal(np.flatnonzero(mask.any(axis=0)), [a])
+    assert np.array_equal(mask[:, a], raised)
+    assert not A._direction_only_ankles(J, floored, 100).any()      # too few floored
+    assert not A._direction_only_ankles(J, floored, 0).any()
+    Jn = J.copy()
+    Jn[raised, k] = np.nan                                           # no knee: kept as a joint
+    assert not A._direction_only_ankles(Jn, floored, 4)[:, a].any()
+    true_sh = model.bone_lengths["r_shank"]
+    cfg = A.AcquisitionConfig(stature_steps=3, skeleton_iterations=4, floor_ankles=False)
+    short, sposes = A.fit_skeleton_model(J, cfg)[:2]
+    fitted, fposes = A.fit_skeleton_model(J, cfg, direction_only=mask)[:2]
+    assert true_sh - short.bone_lengths["r_shank"] > 0.005
+    assert abs(fitted.bone_lengths["r_shank"] - true_sh) < 0.002
+    for kk in np.flatnonzero(raised):
+        want = (T[kk, a] - T[kk, k]) / np.linalg.norm(T[kk, a] - T[kk, k])
+        Jm = fitted.joints(fposes[kk])
+        got = (Jm[a] - Jm[k]) / np.linalg.norm(Jm[a] - Jm[k])
+        assert np.degrees(np.arccos(np.clip(got @ want, -1, 1))) < 5.0
