@@ -108,6 +108,12 @@ for _n in ("trunk", "neck", "r_upper_arm", "r_forearm", "l_upper_arm", "l_forear
 # Elbows and knees are (nearly) hinges about their local x: their other two rotations
 # are penalised, so that the twist of the upper arm / thigh carries the bend's plane.
 _HINGES = tuple(_S[n] for n in ("r_forearm", "l_forearm", "r_shank", "l_shank"))
+
+#: the segments whose rotations are re-fitted when a bone's length is profiled (the
+#: bone's segment and those it carries), and the segment whose offset is the bone
+_PROFILE_CHAINS = {"upper_arm": ("upper_arm", "forearm", "hand"), "forearm": ("forearm", "hand"),
+                   "thigh": ("thigh", "shank", "foot"), "shank": ("shank", "foot")}
+_PROFILE_CHILD = {"upper_arm": "forearm", "forearm": "hand", "thigh": "shank", "shank": "foot"}
 # (segment, child joint index in JOINTS) for the limb segments, proximal to distal.
 _LIMBS = (("r_upper_arm", "r_elbow"), ("r_forearm", "r_wrist"), ("l_upper_arm", "l_elbow"),
           ("l_forearm", "l_wrist"), ("r_thigh", "r_knee"), ("r_shank", "r_ankle"),
@@ -460,6 +466,15 @@ class AcquisitionConfig:
     #: hull loss: pull (metres of residual per unit of log(y0 / x0)) towards the average
     #: body's cross-section shape, for directions no silhouette bounds
     aspect_weight: float = 0.003
+    #: voxel-model fit: bones ("upper_arm", "forearm", "thigh", "shank") whose lengths
+    #: are set at the minimum of the voxel-model error over the length, the limb's poses
+    #: re-fitted at each trial length (:func:`profile_bone_lengths`), trials
+    #: ``profile_step_m`` apart, two each way
+    profile_bones: tuple[str, ...] = ("upper_arm",)
+    profile_step_m: float = 0.01
+    #: how many times the profile and the round after it are done (the benchmark's
+    #: heaviest upper arm: +13.7 mm before, +10.8 after one, +9.7 after two)
+    profile_rounds: int = 2
     #: voxel-model fit: pull (metres of residual per unit of taper s) towards the
     #: average body's taper of each segment (0.002 left the benchmark's heaviest shanks
     #: at taper -0.1 instead of -0.45, their radii 10-12 % small, once the raised feet's
@@ -527,7 +542,7 @@ class AcquisitionConfig:
         if self.stature_steps < 1:
             raise ConfigError(f"[acquisition] stature_steps must be >= 1, got {self.stature_steps}")
         for name in ("skeleton_iterations", "shape_iterations", "report_frames", "max_frames",
-                     "axes_elbows_min", "floor_ankles_min"):
+                     "axes_elbows_min", "floor_ankles_min", "profile_rounds"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"[acquisition] {name} must be >= 0, got {getattr(self, name)}")
         if self.frame_stride < 1:
@@ -535,9 +550,15 @@ class AcquisitionConfig:
         if self.tolerance_m < 0:
             raise ConfigError(f"[acquisition] tolerance_m must be >= 0, got {self.tolerance_m}")
         for name in ("joint_zone", "voxel_joint_max_move_m", "robust_voxels", "aspect_weight",
-                     "taper_weight", "hip_depth_stature"):
+                     "taper_weight", "hip_depth_stature", "profile_step_m"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"[acquisition] {name} must be >= 0, got {getattr(self, name)}")
+        bad = [b for b in self.profile_bones if b not in _PROFILE_CHAINS]
+        if bad:
+            raise ConfigError(f"[acquisition] profile_bones: unknown bone(s) {bad}; "
+                              f"choose from {sorted(_PROFILE_CHAINS)}")
+        if self.profile_bones and not self.profile_step_m > 0:
+            raise ConfigError(f"[acquisition] profile_step_m must be > 0, got {self.profile_step_m}")
         if not self.voxel_joint_relax > 0:
             raise ConfigError(f"[acquisition] voxel_joint_relax must be > 0, got {self.voxel_joint_relax}")
         if not 0 <= self.outside_weight <= 1:
@@ -1425,6 +1446,129 @@ def _fit_offsets_to_voxels(model: BodyModel, frames: list[_FrameVox], poses: lis
     return _model_with_offsets(model, (c + M @ q).reshape(_N, 3))
 
 
+
+
+def _limb_cost(model: BodyModel, fv: _FrameVox, pose: Pose, segs: list[int], use: np.ndarray,
+               robust_m: float, start: np.ndarray | None = None, hinge_weight: float = 0.05,
+               iterations: int = 25) -> tuple[float, np.ndarray]:
+    """The voxel-model error (hull loss, squared residuals summed) of one key frame's
+    voxels ``use`` of segments ``segs``, minimised over those segments' rotations (the
+    rest of the pose fixed; elbows and knees held near their hinge), from the pose's or
+    from ``start``'s rotations.  Returns (cost, the rotations (len(segs) * 3,))."""
+    P, seg = fv.P[use], fv.seg[use]
+    x0 = pose.rotations[segs].ravel() if start is None else start
+    if len(P) < 10:
+        return 0.0, x0
+    wo = None if fv.wout is None else fv.wout[use][None]
+    dep = fv.depth[use] if fv.depth is not None else np.zeros(len(P))
+    prm = model.shape_array[seg]
+    hinges = [i for i in segs if i in _HINGES]
+    tr0, rot0 = pose.root_translation, pose.rotations
+
+    def fun(X):
+        B = len(X)
+        rot = np.repeat(rot0[None], B, axis=0)
+        rot[:, segs] = X.reshape(B, len(segs), 3)
+        T = model.forward_kinematics_batch(np.repeat(tr0[None], B, axis=0), rot)
+        loc = _local_points(T, P, seg)
+        r = radial_residuals(loc.reshape(-1, 3), np.tile(prm, (B, 1)), np.tile(dep, B)).reshape(B, -1)
+        # the voxels' residuals are summed, not averaged: every trial length is scored
+        # over the same voxels, and the weak hinge penalty only keeps the twist in place
+        r = _hull_loss(r, wo, robust_m)
+        return np.concatenate([r, hinge_weight * rot[:, hinges, 1:].reshape(B, -1)], axis=1)
+
+    x, cost = _lm(fun, x0, iterations=iterations)
+    return cost, x
+
+
+def profile_bone_lengths(model: BodyModel, frames: list[_FrameVox], poses: list[Pose],
+                         bones: Sequence[str], robust_m: float, zone: float,
+                         symmetric: bool = True, step_m: float = 0.01,
+                         steps: int = 2, progress=None) -> tuple[BodyModel, dict]:
+    """Bone lengths at the minimum of the voxel-model error over each bone's length,
+    the limb's rotations re-fitted in every key frame at every trial length (a profile
+    of the error; paper Figure 10's pose <-> parameter loop, solved jointly for one
+    length at a time).
+
+    The alternation of poses and joint locations creeps along a coupled valley: with the
+    poses held, a shorter upper arm moves the forearm off its voxels, and the poses
+    fitted next hold the elbow where it was (on the benchmark's subjects the upper arms
+    stayed 1-2 cm off in both directions, the poses' joints within 2 cm).  Here each
+    trial length (``steps`` steps of ``step_m`` each way) gets its own best limb poses
+    over the same voxels (the segments' middles at the current model), each started from
+    the poses of the trial next to it (a continuation from the current length); the
+    vertex of the least-squares parabola through the trials gives the length (within
+    their range).  ``progress``: called with 1 after each bone (each side when not
+    ``symmetric``).  Returns (model, {"r_upper_arm": change in metres, ...}).
+    """
+    deltas = step_m * np.arange(-steps, steps + 1)
+    rng = _fit_range(model, zone)
+    base = model.offset_array
+    sides = [("r", "l")] if symmetric else [("r",), ("l",)]
+    changes = {}
+    for bone in bones:
+        for group in sides:
+            segs = {sd: [_S[f"{sd}_{c}"] for c in _PROFILE_CHAINS[bone]] for sd in group}
+            uses = []
+            for fv, pose in zip(frames, poses):
+                loc = _local_points(model.forward_kinematics(pose)[None], fv.P, fv.seg)[0]
+                mid = _mid_mask(loc, fv.seg, rng)
+                uses.append({sd: mid & np.isin(fv.seg, segs[sd]) for sd in group})
+            cost = np.zeros(len(deltas))
+            # continuation: each trial's limb poses start from those of the trial next to
+            # it towards the current length, so that the profile follows one valley
+            # rather than jumping between the poses' local minima
+            mid_i = int(np.argmin(np.abs(deltas)))
+            order = [mid_i] + [j for pair in zip(range(mid_i + 1, len(deltas)), range(mid_i - 1, -1, -1))
+                               for j in pair] + list(range(2 * mid_i + 1, len(deltas)))
+            order = list(dict.fromkeys(order + list(range(len(deltas)))))
+            starts: dict = {}
+            for j in order:
+                o = base.copy()
+                for sd in group:
+                    k = _S[f"{sd}_{_PROFILE_CHILD[bone]}"]
+                    o[k] = o[k] * (1.0 + deltas[j] / max(float(np.linalg.norm(o[k])), 1e-9))
+                mdl = _model_with_offsets(model, o)
+                prev = j - 1 if j > mid_i else j + 1
+                for f, (fv, pose, use) in enumerate(zip(frames, poses, uses)):
+                    for sd in group:
+                        c_f, x_f = _limb_cost(mdl, fv, pose, segs[sd], use[sd], robust_m,
+                                              start=None if j == mid_i else starts[(prev, f, sd)][1])
+                        starts[(j, f, sd)] = (c_f, x_f)
+            # ... and once more from both neighbours' poses, keeping each frame's best:
+            # the profile is then the lower envelope of the valleys the trials found
+            best = dict(starts)
+            for j in range(len(deltas)):
+                o = base.copy()
+                for sd in group:
+                    k = _S[f"{sd}_{_PROFILE_CHILD[bone]}"]
+                    o[k] = o[k] * (1.0 + deltas[j] / max(float(np.linalg.norm(o[k])), 1e-9))
+                mdl = _model_with_offsets(model, o)
+                for f, (fv, pose, use) in enumerate(zip(frames, poses, uses)):
+                    for sd in group:
+                        for n in (j - 1, j + 1):
+                            if 0 <= n < len(deltas):
+                                c_f, x_f = _limb_cost(mdl, fv, pose, segs[sd], use[sd], robust_m,
+                                                      start=starts[(n, f, sd)][1])
+                                if c_f < best[(j, f, sd)][0]:
+                                    best[(j, f, sd)] = (c_f, x_f)
+            for (j, _f, _sd), (c_f, _x) in best.items():
+                cost[j] += c_f
+            c = cost
+            # the vertex of the least-squares parabola through all trials, within their range
+            a2, a1, _a0 = np.polyfit(deltas, c, 2)
+            dl = float(deltas[int(np.argmin(c))])
+            if a2 > 0:
+                dl = float(np.clip(-a1 / (2.0 * a2), deltas[0], deltas[-1]))
+            for sd in group:
+                k = _S[f"{sd}_{_PROFILE_CHILD[bone]}"]
+                base[k] = base[k] * (1.0 + dl / max(float(np.linalg.norm(base[k])), 1e-9))
+                changes[f"{sd}_{bone}"] = dl
+            if progress:
+                progress(1)
+    return _model_with_offsets(model, base), changes
+
+
 def _segment_locals(model, frames: list[_FrameVox], poses: list[Pose], weights: bool = False):
     """All key frames' boundary voxels in their segments' frames: (local (N,3), seg (N,)),
     with ``weights`` also their outside weights (N,) (``_FrameVox.wout``, default 1)."""
@@ -1584,7 +1728,10 @@ def fit_voxel_model(model: BodyModel, results: Sequence, poses: list[Pose],
     cos_min = math.cos(math.radians(config.tight_deg))
     grow = float(np.mean([fv.growth for fv in frames])) if hull else 0.0
     off_l, rob = (off - grow, config.robust_voxels * h) if hull else (off, 0.0)
-    for it in range(max(config.shape_iterations, 1)):
+    n_rounds = max(config.shape_iterations, 1)
+    n_profiles = config.profile_rounds if config.profile_bones else 0
+    it = 0
+    while True:
         new_poses, errs = [], []
         for fv, pose, J in zip(frames, poses, joints):
             fv.seg = _assign_segments(model, pose, fv.P, fv.chain)
@@ -1616,9 +1763,26 @@ def fit_voxel_model(model: BodyModel, results: Sequence, poses: list[Pose],
         history.append(rms)
         if progress:
             progress(1)
-        if rms_prev - rms < config.tolerance_m:
-            break
+        it += 1
+        done = rms_prev - rms < config.tolerance_m or it >= n_rounds
         rms_prev = rms
+        if done and n_profiles == 0:
+            break
+        if done:
+            # the loop has converged: the profiled bones' lengths, then one more round
+            # fits the poses, joints and shapes to them (``profile_rounds`` times: the
+            # limb's shapes follow the new length, and the next profile moves it on)
+            model, _changes = profile_bone_lengths(model, frames, poses, config.profile_bones, rob, zone,
+                                                   config.symmetric, config.profile_step_m,
+                                                   progress=progress)
+            names, q_new = _offset_map(model, config.symmetric)[:2]
+            for k, n in enumerate(names):
+                # the profiled lengths are the new reference of the joint-location clamp
+                if n in config.profile_bones or n.split("_", 1)[-1] in config.profile_bones:
+                    q_skel[k] = q_new[k]
+            n_profiles -= 1
+            n_rounds = it + 1
+            rms_prev = math.inf
     return model, poses, rms, history, initial
 
 
@@ -1923,8 +2087,11 @@ def _acquire(results, config, progress, frame_numbers, views=None) -> Acquisitio
 
 
 def progress_total(config: AcquisitionConfig = AcquisitionConfig()) -> int:
-    """Steps :func:`acquire` reports at most (stature search, skeleton and shape rounds)."""
-    return config.stature_steps + config.skeleton_iterations + max(config.shape_iterations, 1)
+    """Steps :func:`acquire` reports at most (stature search, skeleton and shape rounds,
+    the profiled bones and the round after them)."""
+    profile = ((len(config.profile_bones) * (1 if config.symmetric else 2) + 1) * config.profile_rounds
+               if config.profile_bones else 0)
+    return config.stature_steps + config.skeleton_iterations + max(config.shape_iterations, 1) + profile
 
 
 # --------------------------------------------------------------------------------------

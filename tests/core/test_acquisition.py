@@ -640,3 +640,39 @@ def test_raised_feet_ankles_give_only_the_shanks_direction(model):
         Jm = fitted.joints(fposes[kk])
         got = (Jm[a] - Jm[k]) / np.linalg.norm(Jm[a] - Jm[k])
         assert np.degrees(np.arccos(np.clip(got @ want, -1, 1))) < 5.0
+
+
+def test_profile_finds_the_upper_arm_length_that_the_held_poses_hide():
+    """The body's surface in four bent-arm poses, a model whose upper arms are 15 mm
+    too long (or short) and the poses that fit the surface best with it: the profile
+    (limb poses re-fitted at each trial length) finds the true length within 3 mm; the
+    joint-location fit with those poses held moves it less than half as far."""
+    from mocap.core.bottomup import pose_from_angles
+    true = default_model(1.75)
+    poses = [pose_from_angles(true, {"r_arm_down": dn, "l_arm_down": dn, "r_elbow": el, "l_elbow": el})
+             for dn, el in ((30, 70), (50, 90), (20, 60), (45, 100))]
+    frames = []
+    for pose in poses:
+        mesh = true.mesh(pose)
+        seg = mesh.vertex_segment
+        frames.append(A._FrameVox(mesh.vertices, np.zeros(len(seg), int), seg))
+    ua = A._offset_map(true, True)[0].index("upper_arm")
+    for err in (0.015, -0.015):
+        o = true.offset_array
+        for side in ("r", "l"):
+            k = A._S[f"{side}_forearm"]
+            o[k] = o[k] * (1.0 + err / np.linalg.norm(o[k]))
+        wrong = A._model_with_offsets(true, o)
+        # the poses that fit the surface best with the wrong model
+        fitted = [A._fit_pose_to_voxels(wrong, fv, p, 0.0, zone=1.0)[0] for fv, p in zip(frames, poses)]
+        held = A._fit_offsets_to_voxels(wrong, frames, fitted, 0.0, True, zone=1.0)
+        prof, changes = A.profile_bone_lengths(wrong, frames, fitted, ["upper_arm"], 0.0, 1.0)
+        got = prof.bone_lengths["r_upper_arm"] - true.bone_lengths["r_upper_arm"]
+        moved_held = abs(held.bone_lengths["r_upper_arm"] - wrong.bone_lengths["r_upper_arm"])
+        assert abs(got) < 0.003, (err, got)
+        assert moved_held < 0.5 * abs(err), (err, moved_held)
+        assert changes["r_upper_arm"] == changes["l_upper_arm"]
+        assert prof.bone_lengths["l_upper_arm"] == pytest.approx(prof.bone_lengths["r_upper_arm"])
+        assert prof.bone_lengths["r_forearm"] == pytest.approx(true.bone_lengths["r_forearm"])
+    with pytest.raises(ConfigError, match="profile_bones"):
+        A.AcquisitionConfig(profile_bones=("elbow",))
