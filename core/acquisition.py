@@ -32,8 +32,13 @@ the ankles of feet on the floor are put at the anthropometric ankle height above
 the trunk (bottom-up puts them too far out along the arm); elbows found by a pinch or
 bend of a straight arm's chain give only the upper arm's direction where enough elbows
 were found where the segments' axes meet, and those are weighted by sin^2 of the bend
-(their error along the arm grows as cot(bend)); and the voxel-model loop also refines
-the joint locations.  Each is a setting of :class:`AcquisitionConfig`.
+(their error along the arm grows as cot(bend)); the ankles of raised feet (short along
+the shank: the foot lies across the leg's chain) give only the shank's direction where
+enough ankles were put above the floor; the voxel-model loop also refines the joint
+locations, and once it has converged the upper arms' lengths are set at the minimum of
+the voxel-model error over the length with the limb poses re-fitted at every trial
+length (:func:`profile_bone_lengths`: the alternation alone holds a length where it
+starts).  Each is a setting of :class:`AcquisitionConfig`.
 
 The voxel-model fitting error is a fast radial residual: each registered voxel is put
 into its segment's frame, and its distance from the segment's axis is compared with the
