@@ -1486,6 +1486,15 @@ def _limb_cost(model: BodyModel, fv: _FrameVox, pose: Pose, segs: list[int], use
     return cost, x
 
 
+def _lengthened(offsets: np.ndarray, kids: list[int], dl: float) -> np.ndarray:
+    """Joint offsets (15, 3) with the offsets of segments ``kids`` (the bones' distal
+    joints) lengthened by ``dl`` metres along themselves (a copy)."""
+    o = np.array(offsets)
+    for k in kids:
+        o[k] = o[k] * (1.0 + dl / max(float(np.linalg.norm(o[k])), 1e-9))
+    return o
+
+
 def profile_bone_lengths(model: BodyModel, frames: list[_FrameVox], poses: list[Pose],
                          bones: Sequence[str], robust_m: float, zone: float,
                          symmetric: bool = True, step_m: float = 0.01,
@@ -1514,61 +1523,45 @@ def profile_bone_lengths(model: BodyModel, frames: list[_FrameVox], poses: list[
     for bone in bones:
         for group in sides:
             segs = {sd: [_S[f"{sd}_{c}"] for c in _PROFILE_CHAINS[bone]] for sd in group}
+            kids = [_S[f"{sd}_{_PROFILE_CHILD[bone]}"] for sd in group]
             uses = []
             for fv, pose in zip(frames, poses):
                 loc = _local_points(model.forward_kinematics(pose)[None], fv.P, fv.seg)[0]
-                mid = _mid_mask(loc, fv.seg, rng)
-                uses.append({sd: mid & np.isin(fv.seg, segs[sd]) for sd in group})
+                inside = _mid_mask(loc, fv.seg, rng)
+                uses.append({sd: inside & np.isin(fv.seg, segs[sd]) for sd in group})
+
+            def fit(j, start):
+                return {(f, sd): _limb_cost(models[j], fv, pose, segs[sd], use[sd], robust_m,
+                                            start=None if start is None else start[(f, sd)][1])
+                        for f, (fv, pose, use) in enumerate(zip(frames, poses, uses)) for sd in group}
+
+            models = [_model_with_offsets(model, _lengthened(base, kids, dl)) for dl in deltas]
+            mid = int(np.argmin(np.abs(deltas)))
+            # continuation: the trials from the current length outwards, each started from
+            # the limb poses of the trial next to it on the inside, so that the profile
+            # follows one valley rather than jumping between the poses' local minima ...
+            first: dict = {}
+            for j in sorted(range(len(deltas)), key=lambda j: abs(j - mid)):
+                first[j] = fit(j, None if j == mid else first[j - 1 if j > mid else j + 1])
+            # ... and once more from the neighbour on the outside (both for the current
+            # length), keeping each frame's better fit: the lower envelope of the valleys
             cost = np.zeros(len(deltas))
-            # continuation: each trial's limb poses start from those of the trial next to
-            # it towards the current length, so that the profile follows one valley
-            # rather than jumping between the poses' local minima
-            mid_i = int(np.argmin(np.abs(deltas)))
-            order = [mid_i] + [j for pair in zip(range(mid_i + 1, len(deltas)), range(mid_i - 1, -1, -1))
-                               for j in pair] + list(range(2 * mid_i + 1, len(deltas)))
-            order = list(dict.fromkeys(order + list(range(len(deltas)))))
-            starts: dict = {}
-            for j in order:
-                o = base.copy()
-                for sd in group:
-                    k = _S[f"{sd}_{_PROFILE_CHILD[bone]}"]
-                    o[k] = o[k] * (1.0 + deltas[j] / max(float(np.linalg.norm(o[k])), 1e-9))
-                mdl = _model_with_offsets(model, o)
-                prev = j - 1 if j > mid_i else j + 1
-                for f, (fv, pose, use) in enumerate(zip(frames, poses, uses)):
-                    for sd in group:
-                        c_f, x_f = _limb_cost(mdl, fv, pose, segs[sd], use[sd], robust_m,
-                                              start=None if j == mid_i else starts[(prev, f, sd)][1])
-                        starts[(j, f, sd)] = (c_f, x_f)
-            # ... and once more from both neighbours' poses, keeping each frame's best:
-            # the profile is then the lower envelope of the valleys the trials found
-            best = dict(starts)
             for j in range(len(deltas)):
-                o = base.copy()
-                for sd in group:
-                    k = _S[f"{sd}_{_PROFILE_CHILD[bone]}"]
-                    o[k] = o[k] * (1.0 + deltas[j] / max(float(np.linalg.norm(o[k])), 1e-9))
-                mdl = _model_with_offsets(model, o)
-                for f, (fv, pose, use) in enumerate(zip(frames, poses, uses)):
-                    for sd in group:
-                        for n in (j - 1, j + 1):
-                            if 0 <= n < len(deltas):
-                                c_f, x_f = _limb_cost(mdl, fv, pose, segs[sd], use[sd], robust_m,
-                                                      start=starts[(n, f, sd)][1])
-                                if c_f < best[(j, f, sd)][0]:
-                                    best[(j, f, sd)] = (c_f, x_f)
-            for (j, _f, _sd), (c_f, _x) in best.items():
-                cost[j] += c_f
+                best = dict(first[j])
+                for nb in (j - 1, j + 1):
+                    if 0 <= nb < len(deltas) and abs(nb - mid) > abs(j - mid):
+                        for key, cx in fit(j, first[nb]).items():
+                            if cx[0] < best[key][0]:
+                                best[key] = cx
+                cost[j] = sum(c_f for c_f, _x in best.values())
             c = cost
             # the vertex of the least-squares parabola through all trials, within their range
             a2, a1, _a0 = np.polyfit(deltas, c, 2)
             dl = float(deltas[int(np.argmin(c))])
             if a2 > 0:
                 dl = float(np.clip(-a1 / (2.0 * a2), deltas[0], deltas[-1]))
-            for sd in group:
-                k = _S[f"{sd}_{_PROFILE_CHILD[bone]}"]
-                base[k] = base[k] * (1.0 + dl / max(float(np.linalg.norm(base[k])), 1e-9))
-                changes[f"{sd}_{bone}"] = dl
+            base = _lengthened(base, kids, dl)
+            changes.update({f"{sd}_{bone}": dl for sd in group})
             if progress:
                 progress(1)
     return _model_with_offsets(model, base), changes
