@@ -1509,10 +1509,12 @@ def profile_bone_lengths(model: BodyModel, frames: list[_FrameVox], poses: list[
     fitted next hold the elbow where it was (on the benchmark's subjects the upper arms
     stayed 1-2 cm off in both directions, the poses' joints within 2 cm).  Here each
     trial length (``steps`` steps of ``step_m`` each way) gets its own best limb poses
-    over the same voxels (the segments' middles at the current model), each started from
-    the poses of the trial next to it (a continuation from the current length); the
-    vertex of the least-squares parabola through the trials gives the length (within
-    their range).  ``progress``: called with 1 after each bone (each side when not
+    over the same voxels (the segments' middles at the current model), started from the
+    poses of the trial next to it towards the current length (a continuation), then
+    again from the trial next to it on the other side, each frame keeping its better
+    fit (without that the profile's minimum moved by up to 2 cm between runs whose
+    inputs differed in the last bits); the vertex of the least-squares parabola through
+    the trials gives the length (within their range).  ``progress``: called with 1 after each bone (each side when not
     ``symmetric``).  Returns (model, {"r_upper_arm": change in metres, ...}).
     """
     deltas = step_m * np.arange(-steps, steps + 1)
@@ -1554,10 +1556,9 @@ def profile_bone_lengths(model: BodyModel, frames: list[_FrameVox], poses: list[
                             if cx[0] < best[key][0]:
                                 best[key] = cx
                 cost[j] = sum(c_f for c_f, _x in best.values())
-            c = cost
             # the vertex of the least-squares parabola through all trials, within their range
-            a2, a1, _a0 = np.polyfit(deltas, c, 2)
-            dl = float(deltas[int(np.argmin(c))])
+            a2, a1, _a0 = np.polyfit(deltas, cost, 2)
+            dl = float(deltas[int(np.argmin(cost))])
             if a2 > 0:
                 dl = float(np.clip(-a1 / (2.0 * a2), deltas[0], deltas[-1]))
             base = _lengthened(base, kids, dl)
