@@ -1522,15 +1522,14 @@ def profile_bone_lengths(model: BodyModel, frames: list[_FrameVox], poses: list[
     base = model.offset_array
     sides = [("r", "l")] if symmetric else [("r",), ("l",)]
     changes = {}
+    # the voxels scored: the segments' middles at the current model, the same for all trials
+    inside = [_mid_mask(_local_points(model.forward_kinematics(pose)[None], fv.P, fv.seg)[0], fv.seg, rng)
+              for fv, pose in zip(frames, poses)]
     for bone in bones:
         for group in sides:
             segs = {sd: [_S[f"{sd}_{c}"] for c in _PROFILE_CHAINS[bone]] for sd in group}
             kids = [_S[f"{sd}_{_PROFILE_CHILD[bone]}"] for sd in group]
-            uses = []
-            for fv, pose in zip(frames, poses):
-                loc = _local_points(model.forward_kinematics(pose)[None], fv.P, fv.seg)[0]
-                inside = _mid_mask(loc, fv.seg, rng)
-                uses.append({sd: inside & np.isin(fv.seg, segs[sd]) for sd in group})
+            uses = [{sd: ins & np.isin(fv.seg, segs[sd]) for sd in group} for fv, ins in zip(frames, inside)]
 
             def fit(j, start):
                 return {(f, sd): _limb_cost(models[j], fv, pose, segs[sd], use[sd], robust_m,
@@ -1859,12 +1858,6 @@ def acquire(results: Sequence, config: AcquisitionConfig = AcquisitionConfig(), 
     with blas_limit(1):
         return _acquire(list(results), config, progress, frame_numbers,
                         None if views is None else list(views))
-
-
-def _ankles_from_floor(J: np.ndarray, results: Sequence) -> np.ndarray:
-    """Key-frame ankles of feet standing on the floor, from the floor
-    (:func:`_floored_ankles`' joints)."""
-    return _floored_ankles(J, results)[0]
 
 
 def _floored_ankles(J: np.ndarray, results: Sequence) -> tuple[np.ndarray, np.ndarray]:

@@ -335,11 +335,14 @@ def test_floor_ankles_only_under_a_flat_foot():
         return SimpleNamespace(voxels=SimpleNamespace(centres=P, voxel_size=h),
                                labels=np.full(len(P), 4))
     ah = ANTHROPOMETRIC_RATIOS["ankle_height"] * A.stature_from_limbs(J[None])
-    flat = A._ankles_from_floor(J[None], [result(-0.06)])[0]
+    flat, floored = A._floored_ankles(J[None], [result(-0.06)])
+    flat = flat[0]
     assert abs(flat[ra, 2] - ah) < 1e-6
     assert np.allclose(flat[rk], J[rk])
-    raised = A._ankles_from_floor(J[None], [result(0.06)])[0]
-    assert np.allclose(raised[ra], J[ra])
+    assert np.array_equal(np.flatnonzero(floored[0]), [ra])
+    raised, floored = A._floored_ankles(J[None], [result(0.06)])
+    assert np.allclose(raised[0, ra], J[ra])
+    assert not floored.any()
 
 
 def test_taper_pull_is_anchored_to_the_average_body_and_does_not_drift():
