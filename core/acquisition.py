@@ -114,10 +114,11 @@ for _n in ("trunk", "neck", "r_upper_arm", "r_forearm", "l_upper_arm", "l_forear
 # are penalised, so that the twist of the upper arm / thigh carries the bend's plane.
 _HINGES = tuple(_S[n] for n in ("r_forearm", "l_forearm", "r_shank", "l_shank"))
 
-#: the segments whose rotations are re-fitted when a bone's length is profiled (the
-#: bone's segment and those it carries), and the segment whose offset is the bone
-_PROFILE_CHAINS = {"upper_arm": ("upper_arm", "forearm", "hand"), "forearm": ("forearm", "hand"),
-                   "thigh": ("thigh", "shank", "foot"), "shank": ("shank", "foot")}
+#: the segment whose offset is a profiled bone: the profile re-fits the rotations of the
+#: bone and this child and scores their voxels only (a bent joint moves the child's
+#: voxels across it as the bone lengthens; the end segment further on, a hand or a foot,
+#: is a poor super-quadric whose pose has many local minima of similar cost, and scoring
+#: it made the heaviest subject's upper arm come out 5 mm longer)
 _PROFILE_CHILD = {"upper_arm": "forearm", "forearm": "hand", "thigh": "shank", "shank": "foot"}
 # (segment, child joint index in JOINTS) for the limb segments, proximal to distal.
 _LIMBS = (("r_upper_arm", "r_elbow"), ("r_forearm", "r_wrist"), ("l_upper_arm", "l_elbow"),
@@ -558,10 +559,10 @@ class AcquisitionConfig:
                      "taper_weight", "hip_depth_stature", "profile_step_m"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"[acquisition] {name} must be >= 0, got {getattr(self, name)}")
-        bad = [b for b in self.profile_bones if b not in _PROFILE_CHAINS]
+        bad = [b for b in self.profile_bones if b not in _PROFILE_CHILD]
         if bad:
             raise ConfigError(f"[acquisition] profile_bones: unknown bone(s) {bad}; "
-                              f"choose from {sorted(_PROFILE_CHAINS)}")
+                              f"choose from {sorted(_PROFILE_CHILD)}")
         if self.profile_bones and not self.profile_step_m > 0:
             raise ConfigError(f"[acquisition] profile_step_m must be > 0, got {self.profile_step_m}")
         if not self.voxel_joint_relax > 0:
@@ -1500,9 +1501,10 @@ def profile_bone_lengths(model: BodyModel, frames: list[_FrameVox], poses: list[
                          symmetric: bool = True, step_m: float = 0.01,
                          steps: int = 2, progress=None) -> tuple[BodyModel, dict]:
     """Bone lengths at the minimum of the voxel-model error over each bone's length,
-    the limb's rotations re-fitted in every key frame at every trial length (a profile
-    of the error; paper Figure 10's pose <-> parameter loop, solved jointly for one
-    length at a time).
+    the rotations of the bone and its child segment (:data:`_PROFILE_CHILD`: an upper
+    arm's forearm) re-fitted in every key frame at every trial length over those two
+    segments' voxels (a profile of the error; paper Figure 10's pose <-> parameter loop,
+    solved jointly for one length at a time).
 
     The alternation of poses and joint locations creeps along a coupled valley: with the
     poses held, a shorter upper arm moves the forearm off its voxels, and the poses
@@ -1514,8 +1516,8 @@ def profile_bone_lengths(model: BodyModel, frames: list[_FrameVox], poses: list[
     again from the trial next to it on the other side, each frame keeping its better
     fit (without that the profile's minimum moved by up to 2 cm between runs whose
     inputs differed in the last bits); the vertex of the least-squares parabola through
-    the trials gives the length (within their range).  ``progress``: called with 1 after each bone (each side when not
-    ``symmetric``).  Returns (model, {"r_upper_arm": change in metres, ...}).
+    the trials gives the length (within their range).  ``progress``: called with 1 after
+    each bone (each side when not ``symmetric``).  Returns (model, {"r_upper_arm": change in metres, ...}).
     """
     deltas = step_m * np.arange(-steps, steps + 1)
     rng = _fit_range(model, zone)
@@ -1527,7 +1529,7 @@ def profile_bone_lengths(model: BodyModel, frames: list[_FrameVox], poses: list[
               for fv, pose in zip(frames, poses)]
     for bone in bones:
         for group in sides:
-            segs = {sd: [_S[f"{sd}_{c}"] for c in _PROFILE_CHAINS[bone]] for sd in group}
+            segs = {sd: [_S[f"{sd}_{c}"] for c in (bone, _PROFILE_CHILD[bone])] for sd in group}
             kids = [_S[f"{sd}_{_PROFILE_CHILD[bone]}"] for sd in group]
             uses = [{sd: ins & np.isin(fv.seg, segs[sd]) for sd in group} for fv, ins in zip(frames, inside)]
 

@@ -648,8 +648,8 @@ def test_raised_feet_ankles_give_only_the_shanks_direction(model):
 def test_profile_finds_the_upper_arm_length_that_the_held_poses_hide():
     """The body's surface in four bent-arm poses, a model whose upper arms are 15 mm
     too long (or short) and the poses that fit the surface best with it: the profile
-    (limb poses re-fitted at each trial length) finds the true length within 3 mm; the
-    joint-location fit with those poses held moves it less than half as far."""
+    (the arm's poses re-fitted at each trial length) finds the true length within 3 mm;
+    the joint-location fit with those poses held moves it less than half as far."""
     from mocap.core.bottomup import pose_from_angles
     true = default_model(1.75)
     poses = [pose_from_angles(true, {"r_arm_down": dn, "l_arm_down": dn, "r_elbow": el, "l_elbow": el})
@@ -677,5 +677,13 @@ def test_profile_finds_the_upper_arm_length_that_the_held_poses_hide():
         assert changes["r_upper_arm"] == changes["l_upper_arm"]
         assert prof.bone_lengths["l_upper_arm"] == pytest.approx(prof.bone_lengths["r_upper_arm"])
         assert prof.bone_lengths["r_forearm"] == pytest.approx(true.bone_lengths["r_forearm"])
+    # a model hand 50 % too long (an end segment's length comes from its few voxels'
+    # extent) does not lengthen the upper arm: the profile scores the upper arm's and the
+    # forearm's voxels only (scoring the hand's too made it 10 mm long here)
+    sh = true.shape_array
+    for side in ("r", "l"):
+        sh[A._S[f"{side}_hand"], 2] *= 1.5
+    prof = A.profile_bone_lengths(true.with_shape_array(sh), frames, poses, ["upper_arm"], 0.0, 1.0)[0]
+    assert abs(prof.bone_lengths["r_upper_arm"] - true.bone_lengths["r_upper_arm"]) < 0.003
     with pytest.raises(ConfigError, match="profile_bones"):
         A.AcquisitionConfig(profile_bones=("elbow",))
