@@ -1517,7 +1517,8 @@ def profile_bone_lengths(model: BodyModel, frames: list[_FrameVox], poses: list[
     fit (without that the profile's minimum moved by up to 2 cm between runs whose
     inputs differed in the last bits); the vertex of the least-squares parabola through
     the trials gives the length (within their range).  ``progress``: called with 1 after
-    each bone (each side when not ``symmetric``).  Returns (model, {"r_upper_arm": change in metres, ...}).
+    each bone (each side when not ``symmetric``).  Returns (model, {"r_upper_arm":
+    change in metres, ...}).
     """
     deltas = step_m * np.arange(-steps, steps + 1)
     rng = _fit_range(model, zone)
