@@ -36,7 +36,7 @@ were found where the segments' axes meet, and those are weighted by sin^2 of the
 the shank: the foot lies across the leg's chain) give only the shank's direction where
 enough ankles were put above the floor; the voxel-model loop also refines the joint
 locations, and once it has converged the upper arms' lengths are set at the minimum of
-the voxel-model error over the length with the limb poses re-fitted at every trial
+the voxel-model error over the length with the arm's poses re-fitted at every trial
 length (:func:`profile_bone_lengths`: the alternation alone holds a length where it
 starts).  Each is a setting of :class:`AcquisitionConfig`.
 
@@ -473,13 +473,13 @@ class AcquisitionConfig:
     #: body's cross-section shape, for directions no silhouette bounds
     aspect_weight: float = 0.003
     #: voxel-model fit: bones ("upper_arm", "forearm", "thigh", "shank") whose lengths
-    #: are set at the minimum of the voxel-model error over the length, the limb's poses
-    #: re-fitted at each trial length (:func:`profile_bone_lengths`), trials
-    #: ``profile_step_m`` apart, two each way
+    #: are set at the minimum of the voxel-model error over the length, the bone's and
+    #: its child segment's poses re-fitted at each trial length
+    #: (:func:`profile_bone_lengths`), trials ``profile_step_m`` apart, two each way
     profile_bones: tuple[str, ...] = ("upper_arm",)
     profile_step_m: float = 0.01
     #: how many times the profile and the round after it are done (the benchmark's
-    #: heaviest upper arm: +13.7 mm before, +10.8 after one, +9.7 after two)
+    #: heaviest upper arm: +13.5 mm without, +9.7 after one, +5 .. +6.5 after two)
     profile_rounds: int = 2
     #: voxel-model fit: pull (metres of residual per unit of taper s) towards the
     #: average body's taper of each segment (0.002 left the benchmark's heaviest shanks
@@ -1452,8 +1452,6 @@ def _fit_offsets_to_voxels(model: BodyModel, frames: list[_FrameVox], poses: lis
     return _model_with_offsets(model, (c + M @ q).reshape(_N, 3))
 
 
-
-
 def _limb_cost(model: BodyModel, fv: _FrameVox, pose: Pose, segs: list[int], use: np.ndarray,
                robust_m: float, start: np.ndarray | None = None, hinge_weight: float = 0.05,
                iterations: int = 25) -> tuple[float, np.ndarray]:
@@ -1531,7 +1529,7 @@ def profile_bone_lengths(model: BodyModel, frames: list[_FrameVox], poses: list[
     for bone in bones:
         for group in sides:
             segs = {sd: [_S[f"{sd}_{c}"] for c in (bone, _PROFILE_CHILD[bone])] for sd in group}
-            kids = [_S[f"{sd}_{_PROFILE_CHILD[bone]}"] for sd in group]
+            kids = [segs[sd][1] for sd in group]
             uses = [{sd: ins & np.isin(fv.seg, segs[sd]) for sd in group} for fv, ins in zip(frames, inside)]
 
             def fit(j, start):
