@@ -25,13 +25,13 @@ def _add_config_options(p: argparse.ArgumentParser) -> None:
 
 
 def _config(args):
-    from .core.config import load_config
+    from .core.run.config import load_config
 
     return load_config(args.config, args.overrides)
 
 
 def blender_finish(out_dir, outputs=("blend", "glb", "fbx", "bvh")):
-    """The ``finish`` hook of :func:`core.run.run_take` that bakes the staged poses and
+    """The ``finish`` hook of :func:`core.run.run.run_take` that bakes the staged poses and
     model into Blender (take.blend / .glb / .fbx / .bvh) with the ``bpy`` module; without
     ``bpy`` it says so and the run's other outputs still land.  Footage with lens
     distortion is undistorted into ``out_dir/footage/`` for the (pinhole) Blender cameras;
@@ -56,7 +56,7 @@ def blender_finish(out_dir, outputs=("blend", "glb", "fbx", "bvh")):
 
 # ---------------------------------------------------------------------- commands
 def cmd_info(args) -> int:
-    from .core.take import open_take
+    from .core.io.take import open_take
 
     cfg = _config(args)
     take = open_take(args.take, truncate=cfg.take.truncate)
@@ -76,7 +76,7 @@ def cmd_info(args) -> int:
 
 
 def cmd_convert_calibration(args) -> int:
-    from .core.calibration import read_calibration, write_toml
+    from .core.io.calibration import read_calibration, write_toml
 
     rig = read_calibration(args.input)
     out = write_toml(rig, args.output)
@@ -85,8 +85,8 @@ def cmd_convert_calibration(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
-    from .core.board import Board, read_board, save_board, write_board
-    from .core.calibrate import calibrate
+    from .core.calibrate.board import Board, read_board, save_board, write_board
+    from .core.calibrate.calibrate_rig import calibrate
 
     if args.make_board:
         if not Path(args.make_board).exists():
@@ -117,7 +117,7 @@ def cmd_calibrate(args) -> int:
 
 
 def cmd_synth(args) -> int:
-    from .core import synthetic
+    from .core.model import synthetic
 
     spec = synthetic.TakeSpec(
         n_cameras=args.cameras, frames=args.frames, fps=args.fps, stature_m=args.stature,
@@ -129,7 +129,7 @@ def cmd_synth(args) -> int:
 
 
 def cmd_acquire(args) -> int:
-    from .core.run import acquire_to, tqdm_progress
+    from .core.run.run import acquire_to, tqdm_progress
 
     cfg = _config(args)
     acq, _ = acquire_to(args.take, args.out, cfg,
@@ -146,7 +146,7 @@ def cmd_acquire(args) -> int:
 
 
 def cmd_track(args) -> int:
-    from .core.tracking import track_take
+    from .core.run.takes import track_take
 
     cfg = _config(args)
     res = track_take(args.take, args.model, args.out, cfg, progress=not args.quiet)
@@ -156,7 +156,7 @@ def cmd_track(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from .core.run import run_take, tqdm_progress
+    from .core.run.run import run_take, tqdm_progress
 
     cfg = _config(args)
     res = run_take(args.take, args.out, cfg, model_path=args.model, background_from=args.background_from,
@@ -168,8 +168,8 @@ def cmd_run(args) -> int:
 
 
 def cmd_batch(args) -> int:
-    from .core.batch import run_batch, take_task
-    from .core.joints_io import atomic_write_text
+    from .core.run.batch import run_batch, take_task
+    from .core.io.joints import atomic_write_text
 
     cfg = _config(args)
     rep = run_batch(args.takes, args.out, task=None if args.frames_only else take_task, config=cfg,
@@ -183,7 +183,7 @@ def cmd_batch(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from .core.pipeline import run_demo
+    from .core.run.demo import run_demo
 
     cfg = _config(args)
     summary = run_demo(args.take, args.out, cfg, progress=not args.quiet, background_from=args.background_from)
@@ -235,7 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--build", type=float, default=1.0, help="girth factor (0.85 thin .. 1.25 heavy)")
     p.add_argument("--body", choices=("superquadric", "capsules"), default="superquadric",
                    help="'capsules': a body outside the model family (rounded-box limbs, loose shirt)")
-    from .core.synthetic import MOTIONS
+    from .core.model.synthetic import MOTIONS
 
     p.add_argument("--motion", choices=MOTIONS, default="exercise",
                    help="rom: limbs apart, turning on the spot (a range-of-motion start, good key frames)")

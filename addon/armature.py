@@ -1,6 +1,6 @@
 """Body model -> armature (one bone per segment) + super-quadric mesh bound to it.
 
-Bones come from :func:`core.blender_convert.bone_rest` (Rigify-style names, heads at the
+Bones come from :func:`core.animation.blender_convert.bone_rest` (Rigify-style names, heads at the
 joints, rolls so that a bone's rest matrix is the segment frame times
 ``BONE_FROM_SEGMENT``).  The body is one mesh object holding every segment's tapered
 super-quadric (``BodyModel.mesh``) in the rest pose; each segment's vertices are in a
@@ -17,8 +17,8 @@ import json
 import bpy
 import numpy as np
 
-from ..core.blender_convert import bone_rest
-from ..core.body_model import BodyModel, Pose
+from ..core.animation.blender_convert import bone_rest
+from ..core.model.body_model import BodyModel, Pose
 
 __all__ = ["build_body", "model_of", "rest_root_of", "mesh_of", "SIDE_COLOURS"]
 
@@ -48,7 +48,7 @@ def build_body(scene, model: BodyModel, *, name: str = "Mocap", rest_root=None,
     Parameters
     ----------
     scene : bpy.types.Scene
-    model : core.body_model.BodyModel
+    model : core.model.body_model.BodyModel
     name : str
         Armature object name (the mesh is ``name + "_body"``).
     rest_root : (3,) metres, optional

@@ -1,6 +1,6 @@
 """Poses -> one action on the armature, keys on every frame, the fast F-curve path.
 
-:func:`core.blender_convert.pose_channels` turns the poses into pose-bone quaternions
+:func:`core.animation.blender_convert.pose_channels` turns the poses into pose-bone quaternions
 (hemisphere-continuous) and the root bone's location; this module writes them with
 ``keyframe_points.add`` + ``foreach_set`` (hundreds of times faster than
 ``keyframe_insert``), linear interpolation between the per-frame keys.
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from ..core.blender_convert import bone_name, pose_channels
+from ..core.animation.blender_convert import bone_name, pose_channels
 from ..core.errors import MocapError
 
 __all__ = ["BakeResult", "bake_iter", "bake", "TRACK_PROP"]
@@ -93,7 +93,7 @@ def _write(fc, frames_f32: np.ndarray, values) -> None:
 
 def bake_iter(arm_obj, model, seq, *, take_name: str = "take", frame_start: int = 1,
               rest_root=(0.0, 0.0, 0.0), scene=None):
-    """Bake ``seq`` (core.poses_io.PoseSequence) onto ``arm_obj``; a generator for progress.
+    """Bake ``seq`` (core.model.poses.PoseSequence) onto ``arm_obj``; a generator for progress.
 
     Yields ``(fraction, message)``; returns a :class:`BakeResult`.  The take's frame f is
     keyed at scene frame ``frame_start + f``.  Closing the generator early removes the
@@ -102,8 +102,8 @@ def bake_iter(arm_obj, model, seq, *, take_name: str = "take", frame_start: int 
     Parameters
     ----------
     arm_obj : armature object built by :func:`.armature.build_body` from ``model``
-    model : core.body_model.BodyModel
-    seq : core.poses_io.PoseSequence
+    model : core.model.body_model.BodyModel
+    seq : core.model.poses.PoseSequence
     take_name : str
         Names the action and its NLA track.
     rest_root : (3,) metres
@@ -159,7 +159,7 @@ def bake_iter(arm_obj, model, seq, *, take_name: str = "take", frame_start: int 
         ad.action_slot = slot
 
     if scene is not None:
-        from ..core.blender_convert import fps_to_blender
+        from ..core.animation.blender_convert import fps_to_blender
 
         scene.frame_start = int(frames[0])
         scene.frame_end = int(frames[-1])

@@ -12,7 +12,7 @@ Settings each format needs (see ../shared/BLENDER_NOTES.md, "Export traps"):
   Blender units).
 * BVH: Blender's exporter writes the armature's (Z-up) axes; with ``up='Y'`` (default)
   the file is rewritten to the usual Y-up convention by
-  :func:`core.blender_convert.bvh_z_up_to_y_up`, which Blender's importer reads with its
+  :func:`core.animation.blender_convert.bvh_z_up_to_y_up`, which Blender's importer reads with its
   default axes (forward -Z, up Y).
 """
 from __future__ import annotations
@@ -21,9 +21,9 @@ from pathlib import Path
 
 import bpy
 
-from ..core.blender_convert import bvh_z_up_to_y_up
+from ..core.animation.blender_convert import bvh_z_up_to_y_up
 from ..core.errors import MocapError
-from ..core.joints_io import atomic_write_text
+from ..core.io.joints import atomic_write_text
 
 __all__ = ["export_glb", "export_fbx", "export_bvh", "export_iter", "FORMATS"]
 

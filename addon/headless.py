@@ -48,13 +48,13 @@ def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_pat
     out_dir : path-like
         Output folder (created).
     poses_path : path-like
-        ``poses.json`` (:mod:`core.poses_io`).
+        ``poses.json`` (:mod:`core.model.poses`).
     take_dir : path-like, optional
         Take folder: its cameras and footage are imported.
     calibration : path-like, optional
         Calibration file to use instead of (or without) the take's.
     model_path : path-like, optional
-        ``model.json``; default: :func:`core.body_model.default_model` (stature, build).
+        ``model.json``; default: :func:`core.model.anthropometry.default_model` (stature, build).
     outputs : iterable of {"blend", "glb", "fbx", "bvh"}
     reset : bool
         Start from an empty scene (``read_homefile(use_empty=True)``).
@@ -68,10 +68,11 @@ def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_pat
     """
     import bpy
 
-    from ..core.body_model import BodyModel, default_model
-    from ..core.calibration import read_calibration
-    from ..core.poses_io import read_poses_json
-    from ..core.take import open_take
+    from ..core.model.body_model import BodyModel
+    from ..core.model.anthropometry import default_model
+    from ..core.io.calibration import read_calibration
+    from ..core.model.poses import read_poses_json
+    from ..core.io.take import open_take
     from . import armature, bake, export, rig_import
 
     outputs = tuple(outputs)
@@ -104,7 +105,7 @@ def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_pat
     cams = []
     sources = take.sources if take is not None else None
     if footage_dir is not None and rig is not None:
-        from ..core.take import _probe_images
+        from ..core.io.take import _probe_images
 
         sources = [_probe_images(Path(footage_dir).resolve() / cam.name) for cam in rig]
     if rig is not None:
@@ -138,7 +139,7 @@ def undistort_footage(take, out_dir, *, min_px: float = 1.0):
     import os
     import shutil
 
-    from ..core.undistort import write_undistorted_take
+    from ..core.io.undistort import write_undistorted_take
     from .rig_import import distortion_px
 
     if max((distortion_px(c) for c in take.rig), default=0.0) <= min_px:

@@ -151,8 +151,8 @@ class MOCAP_OT_import_rig(_StepOperator, bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     def steps(self, context):
-        from ..core.calibration import read_calibration
-        from ..core.take import open_take
+        from ..core.io.calibration import read_calibration
+        from ..core.io.take import open_take
 
         s = _settings(context)
         if not s.take_dir:
@@ -165,7 +165,7 @@ class MOCAP_OT_import_rig(_StepOperator, bpy.types.Operator):
             take = open_take(path)
             rig, sources, fps, count = take.rig, take.sources, take.fps, take.frame_count
             self._warnings = list(take.warnings)
-        from ..core.blender_convert import camera_to_blender
+        from ..core.animation.blender_convert import camera_to_blender
 
         self._dist = max((_rig.distortion_px(c) for c in rig), default=0.0)
         self._skew = max((camera_to_blender(c).skew_error_px() for c in rig), default=0.0)
@@ -215,7 +215,8 @@ class MOCAP_OT_build_model(bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     def execute(self, context):
-        from ..core.body_model import BodyModel, default_model
+        from ..core.model.body_model import BodyModel
+        from ..core.model.anthropometry import default_model
 
         s = _settings(context)
         try:
@@ -236,7 +237,7 @@ class MOCAP_OT_build_model(bpy.types.Operator):
 
 
 def _config(context):
-    from ..core.config import load_config
+    from ..core.run.config import load_config
 
     s = _settings(context)
     return load_config(_abspath(s.config_path) if s.config_path else None)
@@ -262,7 +263,7 @@ class MOCAP_OT_acquire_model(_StepOperator, bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     def steps(self, context):
-        from ..core.run import acquire_to
+        from ..core.run.run import acquire_to
 
         take, out = _take_and_output(context)
         cfg = _config(context)
@@ -287,8 +288,8 @@ class MOCAP_OT_track(_StepOperator, bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     def steps(self, context):
-        from ..core.poses_io import read_poses_json
-        from ..core.run import track_to
+        from ..core.model.poses import read_poses_json
+        from ..core.run.run import track_to
 
         take, out = _take_and_output(context)
         cfg = _config(context)
@@ -316,7 +317,7 @@ class MOCAP_OT_bake(_StepOperator, bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     def steps(self, context):
-        from ..core.poses_io import read_poses_json
+        from ..core.model.poses import read_poses_json
 
         s = _settings(context)
         if not s.poses_path:

@@ -1,7 +1,7 @@
 """Retarget the baked mocap action onto another armature (the user's character).
 
 :func:`retarget` reads the source armature's posed bone matrices frame by frame and both
-armatures' rest matrices, hands them to :func:`core.retarget.retarget_matrices` (the math,
+armatures' rest matrices, hands them to :func:`core.animation.retarget.retarget_matrices` (the math,
 on arrays) and keys the target's pose bones with the fast F-curve path of :mod:`.bake`.
 ``MOCAP_OT_retarget`` ("Retarget to Active Armature") does it from the sidebar: the
 source is the panel's mocap armature, the target the active armature.
@@ -13,8 +13,8 @@ import numpy as np
 from bpy.props import StringProperty
 
 from ..core.errors import MocapError
-from ..core.retarget import (BUILTIN_MAPS, LEGS, RetargetError, basis_matrices, leg_length, load_map,
-                             matrices_to_loc_quat, retarget_matrices)
+from ..core.animation.retarget import (BUILTIN_MAPS, LEGS, RetargetError, basis_matrices, leg_length,
+                                       load_map, matrices_to_loc_quat, retarget_matrices)
 from . import bake as _bake
 
 __all__ = ["retarget", "MOCAP_OT_retarget", "CLASSES"]

@@ -1,6 +1,6 @@
 """Calibrated cameras -> Blender cameras, with the take's footage as their backgrounds.
 
-All the arithmetic is :func:`core.blender_convert.camera_to_blender`; this module only
+All the arithmetic is :func:`core.animation.blender_convert.camera_to_blender`; this module only
 writes it into Blender data.  Each camera object remembers its own resolution and pixel
 aspect (custom properties ``mocap_resolution``, ``mocap_pixel_aspect``) because a
 Blender scene has one render resolution: :func:`use_camera` makes a camera the scene's
@@ -20,7 +20,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
-from ..core.blender_convert import camera_to_blender, fps_to_blender
+from ..core.animation.blender_convert import camera_to_blender, fps_to_blender
 from ..core.errors import MocapError
 
 __all__ = ["import_rig_iter", "use_camera", "camera_objects", "COLLECTION_NAME"]
@@ -67,7 +67,7 @@ def _load(collection, path):
 
 
 def _background(cam_data, source, frame_start: int) -> str:
-    """Attach ``source`` (a core.take VideoSource / ImageSequence) as the background."""
+    """Attach ``source`` (a core.io.take VideoSource / ImageSequence) as the background."""
     cam_data.show_background_images = True
     for bg in list(cam_data.background_images):
         cam_data.background_images.remove(bg)
@@ -106,7 +106,7 @@ def import_rig_iter(scene, rig, *, sources=None, fps=None, frame_count=None, fra
     Parameters
     ----------
     scene : bpy.types.Scene
-    rig : core.camera.Rig
+    rig : core.io.camera.Rig
     sources : sequence, optional
         One ``VideoSource`` / ``ImageSequence`` per camera (``Take.sources``).
     fps : float, optional

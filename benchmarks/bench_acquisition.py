@@ -2,7 +2,7 @@
 
 (b) Synthetic takes of four subjects of different stature, build and proportions (8-camera
 ring, 648 x 484, the ``rom`` motion: limbs apart, turning on the spot), rendered by
-``core.synthetic.make_take`` from known models and cached under
+``core.model.synthetic.make_take`` from known models and cached under
 ``build/cache/acquisition/``; each goes through the whole pipeline (silhouettes, visual
 hull at 2 cm, bottom-up, acquisition) with the same parameters for all.  The masks of a
 synthetic take are clean, so the hull is carved with ``visual_hull.k_missing = 0`` (the
@@ -26,6 +26,7 @@ angles that joint centres and voxels determine worst are also given
 """
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from pathlib import Path
@@ -36,11 +37,16 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from mocap.core import acquisition as A  # noqa: E402
-from mocap.core.body_model import JOINT_ANGLES, SEGMENTS, BodyModel, default_model, joint_angles_deg  # noqa: E402
-from mocap.core.bottomup import bottom_up, voxelize_body  # noqa: E402
-from mocap.core.config import load_config  # noqa: E402
-from mocap.core.synthetic import TakeSpec, make_take  # noqa: E402
+from mocap.core.acquisition.stage import acquire  # noqa: E402
+from mocap.core.acquisition.config import AcquisitionConfig  # noqa: E402
+from mocap.core.acquisition.skeleton_fit import model_with_offsets  # noqa: E402
+from mocap.core.run.takes import acquire_take  # noqa: E402
+from mocap.core.model.angles import JOINT_ANGLES, joint_angles_deg  # noqa: E402
+from mocap.core.model.body_model import SEGMENTS, BodyModel  # noqa: E402
+from mocap.core.model.anthropometry import default_model  # noqa: E402
+from mocap.core.bottomup.registration import bottom_up, voxelize_body  # noqa: E402
+from mocap.core.run.config import load_config  # noqa: E402
+from mocap.core.model.synthetic import TakeSpec, make_take  # noqa: E402
 
 CACHE = ROOT / "build" / "cache" / "acquisition"
 OUT = ROOT / "out" / "acquisition"
@@ -62,7 +68,7 @@ def subject_model(H, build, ua, fa, th, sh) -> BodyModel:
     o[[5, 8], 2] *= fa            # wrist offsets = forearm lengths
     o[[10, 13], 2] *= th          # knee offsets = thigh lengths
     o[[11, 14], 2] *= sh          # ankle offsets = shank lengths
-    return A._model_with_offsets(m, o)
+    return model_with_offsets(m, o)
 
 
 def _take(i: int, frames: int) -> tuple[Path, BodyModel]:
@@ -93,7 +99,7 @@ def run(quick: bool = False) -> dict:
     for i in subjects:
         path, true = _take(i, frames)
         t0 = time.perf_counter()
-        acq = A.acquire_take(path, OUT / f"subject{i}", cfg, progress=False)
+        acq = acquire_take(path, OUT / f"subject{i}", cfg, progress=False)
         secs.append(time.perf_counter() - t0)
         e = _errors(true, acq.model)
         errs.append(e)
@@ -129,7 +135,7 @@ def run(quick: bool = False) -> dict:
     h = 0.02
     t0 = time.perf_counter()
     results = [bottom_up(voxelize_body(est, p, h)[0]) for p in poses]
-    acq2 = A.acquire(results, A.AcquisitionConfig(min_key_frames=min(5, len(poses))))
+    acq2 = acquire(results, AcquisitionConfig(min_key_frames=min(5, len(poses))))
     diffs = []
     for k, p in zip(acq2.key_frames, acq2.poses):
         a, b = joint_angles_deg(poses[k]), joint_angles_deg(p)
@@ -145,7 +151,39 @@ def run(quick: bool = False) -> dict:
     e2 = _errors(est, acq2.model)
     out["acq_protocol_stature_error_mm"] = float(e2["stature"] * 1000)
     out["acq_protocol_bone_length_error_mm"] = float(e2["bones"].max() * 1000)
+    out.update(_lm_versus_scipy(results, AcquisitionConfig(min_key_frames=min(5, len(poses))), poses))
     return out
+
+
+def _lm_versus_scipy(results, config, poses, repeats: int = 3) -> dict:
+    """The protocol's acquisition timed with our batched-Jacobian Levenberg-Marquardt and
+    with SciPy's ``least_squares`` in its place in every fit (same Jacobian, same
+    problems), alternately ``repeats`` times: medians and their ratio, and the protocol's
+    mean angle error with SciPy's solver (ours is ``acq_angle_mean_deg``)."""
+    from unittest import mock
+
+    from mocap.core.acquisition import bone_profile, pose_fit, shape_fit, voxel_fit
+    from mocap.core.acquisition.lm import levenberg_marquardt_scipy
+
+    def once(scipy: bool):
+        with contextlib.ExitStack() as stack:
+            if scipy:
+                for mod in (pose_fit, shape_fit, voxel_fit, bone_profile):
+                    stack.enter_context(mock.patch.object(mod, "levenberg_marquardt", levenberg_marquardt_scipy))
+            t0 = time.perf_counter()
+            acq = acquire(results, config)
+            return time.perf_counter() - t0, acq
+
+    ours, theirs, acq_s = [], [], None
+    for _ in range(repeats):
+        ours.append(once(False)[0])
+        dt, acq_s = once(True)
+        theirs.append(dt)
+    D = [abs((joint_angles_deg(poses[k])[n] - joint_angles_deg(p)[n] + 180.0) % 360.0 - 180.0)
+         for k, p in zip(acq_s.key_frames, acq_s.poses) for n in JOINT_ANGLES]
+    return {"acq_lm_seconds": float(np.median(ours)), "acq_lm_scipy_seconds": float(np.median(theirs)),
+            "acq_lm_speedup_vs_scipy": float(np.median(theirs) / np.median(ours)),
+            "acq_lm_scipy_angle_mean_deg": float(np.mean(D))}
 
 
 if __name__ == "__main__":

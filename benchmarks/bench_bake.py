@@ -42,10 +42,10 @@ def run(quick: bool = False) -> dict:
     import bpy
 
     from mocap.addon import armature, bake
-    from mocap.core.blender_convert import bone_name, pose_channels
-    from mocap.core.body_model import default_model
-    from mocap.core.poses_io import PoseSequence
-    from mocap.core.synthetic import motion
+    from mocap.core.animation.blender_convert import bone_name, pose_channels
+    from mocap.core.model.anthropometry import default_model
+    from mocap.core.model.poses import PoseSequence
+    from mocap.core.model.synthetic import motion
 
     model = default_model(1.75)
     poses = motion(model, N_FRAMES, 30.0, "exercise")  # the sample take's own motion

@@ -3,7 +3,7 @@
 Keys:
 
 ``batch_takes_per_min_1worker``, ``batch_takes_per_min_2workers``
-    Takes per minute through :func:`mocap.core.batch.run_batch` (the default per-take
+    Takes per minute through :func:`mocap.core.run.batch.run_batch` (the default per-take
     task: silhouettes, hull, bottom-up of every frame, ``frames.json``), over N synthetic
     takes, on a warm LocalCluster of 1 / 2 worker processes (one thread each; the cluster
     is started, and every worker has imported the pipeline, before the clock starts: the
@@ -34,7 +34,7 @@ from pathlib import Path
 
 
 def _takes(root: Path, n: int, frames: int):
-    from mocap.core.synthetic import TakeSpec, make_take
+    from mocap.core.model.synthetic import TakeSpec, make_take
 
     out = []
     for i in range(n):
@@ -49,14 +49,14 @@ def _throughput(takes, cfg, n_workers: int, reps: int, tmp: Path) -> tuple[float
     import dask
     from distributed import Client, LocalCluster
 
-    from mocap.core.batch import run_batch
+    from mocap.core.run.batch import run_batch
 
     t0 = time.perf_counter()
     with dask.config.set({"distributed.scheduler.allowed-failures": 2}):
         with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None,
                           silence_logs=40) as cluster, Client(cluster) as c:
             start = time.perf_counter() - t0
-            c.run(lambda: __import__("mocap.core.pipeline"))
+            c.run(lambda: __import__("mocap.core.run.demo"))
             run_batch(takes[:n_workers], tmp / "warm", config=cfg, scheduler=cluster.scheduler_address,
                       progress=False)  # every worker has run a take once
             rates = []
@@ -71,8 +71,8 @@ def _throughput(takes, cfg, n_workers: int, reps: int, tmp: Path) -> tuple[float
 
 
 def _checkpoint_cost(take, cfg, reps: int, tmp: Path) -> tuple[float, float]:
-    from mocap.core.batch import summarise_take
-    from mocap.core.checkpoint import Checkpoint
+    from mocap.core.run.batch import summarise_take
+    from mocap.core.run.checkpoint import Checkpoint
 
     with_ck, without = [], []
     for r in range(reps):
@@ -86,7 +86,7 @@ def _checkpoint_cost(take, cfg, reps: int, tmp: Path) -> tuple[float, float]:
     import json
 
     rows = json.loads((tmp / "ck0False" / "frames.json").read_text())["frames"]
-    from mocap.core.batch import frame_record
+    from mocap.core.run.batch import frame_record
 
     recs = [frame_record(r["frame"], status=r["status"], reason=r["reason"], voxels=r["voxels"],
                          missing=r["missing"], joints=r["joints"]) for r in rows]
@@ -105,7 +105,7 @@ def _checkpoint_cost(take, cfg, reps: int, tmp: Path) -> tuple[float, float]:
 
 
 def run(quick: bool = False) -> dict:
-    from mocap.core.config import load_config
+    from mocap.core.run.config import load_config
 
     n, frames, reps = (4, 8, 3) if quick else (8, 20, 3)
     cfg = load_config(overrides=["visual_hull.voxel_size_m=0.04" if quick else "visual_hull.voxel_size_m=0.03"])

@@ -3,7 +3,7 @@ skeleton joint error, rejection of poses built to fail, and the real visual hull
 
 Figures (``run``), all measured in one run on the same machine:
 
-* Accuracy on synthetic key poses (``mocap.core.bottomup.key_poses``: limbs apart from the
+* Accuracy on synthetic key poses (``mocap.core.bottomup.registration.key_poses``: limbs apart from the
   trunk, random headings) of four bodies (statures 1.55 - 1.95 m, builds 0.85 - 1.25),
   voxelised at 2 cm from the body model (truth: the segment each voxel centre is in):
   ``bottomup_chain_accuracy`` (fraction of voxels with the right chain, mean over the
@@ -45,12 +45,12 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from mocap.core.body_model import default_model  # noqa: E402
-from mocap.core.bottomup import (bottom_up, chain_accuracy, failure_poses, key_poses,  # noqa: E402
-                                 touching_chains, voxelize_body)
-from mocap.core.bottomup_plots import plot_frame  # noqa: E402
-from mocap.core.chains import chain_labels_from_segments  # noqa: E402
-from mocap.core.eigenspace import laplacian_eigenmap, subspace_angles_deg, voxel_graph  # noqa: E402
+from mocap.core.model.anthropometry import default_model  # noqa: E402
+from mocap.core.bottomup.registration import (bottom_up, chain_accuracy, failure_poses, key_poses,
+                                              touching_chains, voxelize_body)
+from mocap.core.bottomup.plots import plot_frame  # noqa: E402
+from mocap.core.bottomup.chains import chain_labels_from_segments  # noqa: E402
+from mocap.core.bottomup.eigenspace import laplacian_eigenmap, subspace_angles_deg, voxel_graph  # noqa: E402
 
 BODIES = ((1.75, 1.0), (1.55, 0.85), (1.95, 1.25), (1.65, 1.1))
 OUT = ROOT / "out" / "bottomup"
@@ -128,9 +128,9 @@ def _failures(quick: bool, res: dict) -> None:
 def _hull(quick: bool, res: dict) -> None:
     from scipy.spatial import cKDTree
 
-    from mocap.core.render import rasterize
-    from mocap.core.synthetic import ring_rig
-    from mocap.core.visual_hull import CaptureVolume, HullCarver
+    from mocap.core.model.render import rasterize
+    from mocap.core.model.synthetic import ring_rig
+    from mocap.core.vision.visual_hull import CaptureVolume, HullCarver
 
     rig = ring_rig(8, size=(648, 484), distortion=False)
     carver = HullCarver(rig, CaptureVolume.around((0.0, 0.0), (2.4, 2.4, 2.2)), 0.02)
@@ -168,7 +168,7 @@ def _sklearn(W, solver):
 
 
 def _speed(quick: bool, res: dict) -> None:
-    from mocap.core.synthetic import motion
+    from mocap.core.model.synthetic import motion
 
     model = default_model(1.75, 1.0)
     poses = motion(model, 2, 30.0, "exercise", seed=3)          # two consecutive frames

@@ -1,8 +1,8 @@
 """Rig calibration from board footage (``mocap calibrate``) on rendered synthetic footage.
 
 A 5x7 ChArUco board (140 mm squares, DICT_4X4_50) waved through the 8-camera ring of the
-sample take (``core.synthetic.ring_rig``: 3.6 m radius, heights 1.3 / 2.5 m, 56 degrees,
-a little radial distortion), rendered by ``core.board`` (homography + lens distortion in
+sample take (``core.model.synthetic.ring_rig``: 3.6 m radius, heights 1.3 / 2.5 m, 56 degrees,
+a little radial distortion), rendered by ``core.calibrate.board`` (homography + lens distortion in
 one remap, blur 0.7 px, sensor noise sigma 2 grey levels), frame 0 the board on the floor
 (the world frame).  The footage is written as PNG and read back by ``calibrate`` as a
 user's would be.  Figures (648x484, 300 frames; ``_1080p``: 1920x1080, 100 frames):
@@ -40,9 +40,9 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from mocap.core.board import Board, make_board_footage  # noqa: E402
-from mocap.core.calibrate import calibrate  # noqa: E402
-from mocap.core.synthetic import ring_rig  # noqa: E402
+from mocap.core.calibrate.board import Board, make_board_footage  # noqa: E402
+from mocap.core.calibrate.calibrate_rig import calibrate  # noqa: E402
+from mocap.core.model.synthetic import ring_rig  # noqa: E402
 
 
 def _angle(Ra, Rb) -> float:
@@ -77,8 +77,8 @@ def one(size, n_frames, tmp: Path, report=None) -> dict:
     res = calibrate(d, board, d / "calibration.toml", floor_frame=0)
     seconds = time.perf_counter() - t0
     if report is not None:
-        from mocap.core.calibrate_report import write_report
-        from mocap.core.calibrate import detect_footage, open_footage
+        from mocap.core.calibrate.report import write_report
+        from mocap.core.calibrate.calibrate_rig import detect_footage, open_footage
 
         foot = open_footage(d)
         write_report(res, foot, detect_footage(foot, board, step=max(1, n_frames // 20)), report)

@@ -1,4 +1,4 @@
-"""Foot contacts (``core.contacts``, ``[contacts]``) on the shared motion takes.
+"""Foot contacts (``core.animation.contacts``, ``[contacts]``) on the shared motion takes.
 
 The poses are :mod:`bench_smoothing`'s (the truth model's pose fitted to every
 ground-truth frame plus tracking-like noise), run through what ``mocap run`` does after
@@ -56,8 +56,8 @@ def f1(pred, truth) -> tuple[float, int, int, int]:
 
 
 def run(quick: bool = False) -> dict:
-    from mocap.core.contacts import ContactsConfig, detect_contacts, lock_feet
-    from mocap.core.smoothing import SmoothingConfig, smooth_poses
+    from mocap.core.animation.contacts import ContactsConfig, detect_contacts, lock_feet
+    from mocap.core.animation.smoothing import SmoothingConfig, smooth_poses
 
     takes = motion_takes(quick)
     if not takes:

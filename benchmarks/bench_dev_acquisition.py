@@ -2,7 +2,7 @@
 
 Each shared acquisition take (a clothed, skinned human mesh in 20 static key poses, 8
 cameras at 648 x 484, background plates) goes through ``mocap acquire``'s code path
-(:func:`core.acquisition.acquire_take`) with the default configuration, no fallback:
+(:func:`core.run.takes.acquire_take`) with the default configuration, no fallback:
 
 * ``acq_dev_registered_<take>``: frames that bottom-up registered (of those examined,
   ``acq_dev_examined_<take>``); ``acq_dev_registered_min``: the fewest over the takes;
@@ -34,9 +34,10 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from mocap.core.acquisition import AcquisitionError, acquire_take  # noqa: E402
-from mocap.core.body_model import Pose  # noqa: E402
-from mocap.core.joints_io import JOINTS  # noqa: E402
+from mocap.core.acquisition.config import AcquisitionError  # noqa: E402
+from mocap.core.run.takes import acquire_take  # noqa: E402
+from mocap.core.model.body_model import Pose  # noqa: E402
+from mocap.core.io.joints import JOINTS  # noqa: E402
 
 TAKES = ROOT.parent / "shared" / "takes"
 

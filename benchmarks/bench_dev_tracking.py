@@ -2,11 +2,11 @@
 
 Each shared motion take (a clothed, skinned human mesh driven by real motion capture, 8
 cameras at 648 x 484, 120 frames, background plates) is tracked through ``mocap track``'s
-code path (:func:`core.run.track_to`, default configuration; the first pose and every
+code path (:func:`core.run.run.track_to`, default configuration; the first pose and every
 re-initialisation from the bottom-up stage or the heading search, as in a real run) with
 two body models, and every ``joints.csv`` is scored by ``../shared/tools/score_joints.py``:
 
-* the **acquired** model: what ``mocap acquire`` (:func:`core.run.acquire_to`, defaults,
+* the **acquired** model: what ``mocap acquire`` (:func:`core.run.run.acquire_to`, defaults,
   no fallback) makes from the subject's ``<S>_acquisition`` take.  Where acquisition
   stops (too few registered frames) there is no model: the figures are NaN.
   ``dev_mpjpe_mm_<take>``, ``dev_lost_fraction_<take>``, ``dev_elbow_deg_<take>``,
@@ -101,11 +101,11 @@ def truth_model(subject: dict, tol_m: float = 1e-3):
 
     A bone's length is changed along its offset (the child's joint moves along the
     bone; the bone's super-quadric keeps its overlap past the joint,
-    ``acquisition._model_with_offsets``); a width moves the two sides' joints apart
+    ``acquisition.model_with_offsets``); a width moves the two sides' joints apart
     along the parent's x.  A few fixed-point rounds (each length depends on one offset
     only, but the head centre's depends on the neck's direction too)."""
-    from mocap.core.acquisition import _model_with_offsets
-    from mocap.core.body_model import default_model
+    from mocap.core.acquisition.skeleton_fit import model_with_offsets
+    from mocap.core.model.anthropometry import default_model
 
     target = subject["segment_lengths_m"]
     model = default_model(float(subject["height_m"]), float(subject.get("girth", 1.0)))
@@ -126,7 +126,7 @@ def truth_model(subject: dict, tol_m: float = 1e-3):
         for key, (r, l) in _WIDTH.items():
             half = 0.5 * target[key]
             o[r, 0], o[l, 0] = -half, half
-        model = _model_with_offsets(model, o)
+        model = model_with_offsets(model, o)
     got = model_lengths(model)
     err = {k: abs(got[k] - target[k]) for k in LENGTHS}
     if max(err.values()) >= tol_m:
@@ -140,7 +140,7 @@ def truth_model(subject: dict, tol_m: float = 1e-3):
 
 def track_one(take: Path, model, out_dir: Path, cfg, gt_take: Path) -> tuple[dict, dict]:
     """track_to + score; returns (score dict, timing dict)."""
-    from mocap.core.run import track_to
+    from mocap.core.run.run import track_to
 
     t0 = time.perf_counter()
     res, _ = track_to(take, model, out_dir, cfg)
@@ -167,7 +167,7 @@ def acquired_model(subject: str, cfg) -> Path | None:
     """``mocap acquire`` on ``<subject>_acquisition`` into out/dev_tracking/; the
     model.json path, or None (with the reason printed) when acquisition stops."""
     from mocap.core.errors import MocapError
-    from mocap.core.run import acquire_to
+    from mocap.core.run.run import acquire_to
 
     take = TAKES / f"{subject}_acquisition"
     if not take.is_dir():
@@ -186,7 +186,7 @@ def acquired_model(subject: str, cfg) -> Path | None:
 
 
 def run(quick: bool = False) -> dict:
-    from mocap.core.config import load_config
+    from mocap.core.run.config import load_config
 
     takes = [n for n in MOTION_TAKES if (TAKES / n / "ground_truth" / "joints.csv").is_file()] \
         if TAKES.is_dir() else []

@@ -10,7 +10,7 @@ The worker ``benchmarks/peer_mediapipe_worker.py`` writes per-camera 2-D landmar
 their visibility; here, in the project's venv, each joint is triangulated by a
 confidence-weighted DLT: every camera whose landmark visibility is above 0.5 gives its
 two DLT rows weighted by that visibility (in undistorted normalised coordinates, from
-``core.calibration``), and a joint needs at least two such cameras (else it is missing,
+``core.io.calibration``), and a joint needs at least two such cameras (else it is missing,
 which the scorer counts as a lost frame).
 
 MediaPipe's 33 landmarks -> our 15 joints (MediaPipe's left = the subject's left = our
@@ -114,7 +114,7 @@ def ensure_venv() -> tuple[Path | None, float | None]:
 
 def projection_matrices(take: Path):
     """(names, (C, 3, 4) [R | t] per camera, the Camera objects) from calibration.toml."""
-    from mocap.core.calibration import read_calibration
+    from mocap.core.io.calibration import read_calibration
 
     rig = read_calibration(take / "calibration.toml")
     return rig.names, np.stack([np.hstack([c.R, c.t[:, None]]) for c in rig]), list(rig)
@@ -148,7 +148,7 @@ def triangulate(xy: np.ndarray, vis: np.ndarray, P: np.ndarray, min_vis: float =
 
 def joints_from_keypoints(take: Path, npz: Path) -> tuple[np.ndarray, np.ndarray]:
     """(frames, (F, 15, 3) joints) triangulated from the worker's landmarks."""
-    from mocap.core.joints_io import JOINTS
+    from mocap.core.io.joints import JOINTS
 
     d = np.load(npz)
     names, P, cams = projection_matrices(take)
@@ -176,7 +176,7 @@ def joints_from_keypoints(take: Path, npz: Path) -> tuple[np.ndarray, np.ndarray
 def peer_take(py: Path, take: Path, stop: int) -> tuple[dict, float]:
     """Run the worker on one take, triangulate, write joints.csv, score.  Returns
     (score dict, multi-camera frames per second of MediaPipe)."""
-    from mocap.core.joints_io import write_joints_csv
+    from mocap.core.io.joints import write_joints_csv
 
     d = OUT / take.name
     d.mkdir(parents=True, exist_ok=True)

@@ -13,8 +13,8 @@ Both takes (Demo_SinglePerson, Demo_Batch/Trial_2; 4 cameras, 1080x1920 at 0.5 s
 * ``real_<take>_hull_iou_<camera>`` (median over frames) and ``_hull_iou_min_camera``: the
   subject's hull projected into each camera against that camera's mask.
 
-End to end (``mocap run`` without Blender, :func:`mocap.core.run.run_take`; issue 8), the
-checks that need no ground truth (:mod:`mocap.core.quality`, report/quality.json):
+End to end (``mocap run`` without Blender, :func:`mocap.core.run.run.run_take`; issue 8), the
+checks that need no ground truth (:mod:`mocap.core.tracking.quality`, report/quality.json):
 
 * ``real_iou_median_min_camera``: Demo_SinglePerson's lowest per-camera median IoU of the
   tracked model and the subject's silhouette (the mask cut to the subject); the goal is
@@ -30,10 +30,10 @@ checks that need no ground truth (:mod:`mocap.core.quality`, report/quality.json
   ``_acquisition_default_model`` (1: too few registered, the average body at the hull's
   stature was used), ``_stature_m``, ``_refinement_key_frames`` (frames of the first
   tracking pass whose silhouettes refined the average body's girths, 0: not refined,
-  :mod:`mocap.core.refinement`), ``_girth_scale_<group>_x`` / ``_y`` (the refined x0 and
+  :mod:`mocap.core.tracking.refinement`), ``_girth_scale_<group>_x`` / ``_y`` (the refined x0 and
   y0 over the average body's) and ``_background_corrected_<camera>`` (fraction of the
   image whose estimated background the refinement corrected behind the tracked subject,
-  :func:`mocap.core.refinement.reseen_background`);
+  :func:`mocap.core.tracking.refinement.reseen_background`);
 * ``real_<take>_e2e_fps``: frames per second of the whole run (background, acquisition,
   tracking, report).
 
@@ -56,10 +56,11 @@ def _take_metrics(path, tag: str, quick: bool, verbose: bool = False, variant: s
     """Figures of one take.  ``variant`` (for comparisons by hand): "median" = the former
     plain temporal median background; "pp:<file.npy>" = principal points shifted by the
     (C, 2) pixel offsets in that file (at the processing scale)."""
-    from mocap.core.bottomup import bottom_up
-    from mocap.core.config import load_config
-    from mocap.core.pipeline import frame_stages, prepare_take
-    from mocap.core.subject import hull_silhouette_iou, select_subject
+    from mocap.core.bottomup.registration import bottom_up
+    from mocap.core.run.config import load_config
+    from mocap.core.bottomup.frames import frame_stages
+    from mocap.core.vision.prepare import prepare_take
+    from mocap.core.vision.subject import hull_silhouette_iou, select_subject
 
     cfg = cfg or load_config(overrides=["take.image_scale=0.5"])
     t0 = time.perf_counter()
@@ -68,9 +69,9 @@ def _take_metrics(path, tag: str, quick: bool, verbose: bool = False, variant: s
     if variant == "median":
         from dataclasses import replace
 
-        from mocap.core.background import read_take_frames
-        from mocap.core.pipeline import _fit
-        from mocap.core.silhouettes import BackgroundModel
+        from mocap.core.vision.background import read_take_frames
+        from mocap.core.io.frames import _fit
+        from mocap.core.vision.background_model import BackgroundModel
 
         fr = read_take_frames(prep.take, 0.5, 40, fit=_fit)
         prep = replace(prep, models=[replace(BackgroundModel.from_frames(fr[m.camera], camera=m.camera,
@@ -79,7 +80,7 @@ def _take_metrics(path, tag: str, quick: bool, verbose: bool = False, variant: s
     elif variant.startswith("pp:"):
         from dataclasses import replace
 
-        from mocap.core.visual_hull import HullCarver
+        from mocap.core.vision.visual_hull import HullCarver
 
         off = np.load(variant[3:])
         cams = []
@@ -152,7 +153,7 @@ def _end_to_end(path, tag: str, cfg, out_dir, background_from=()) -> dict:
     """``mocap run`` (no Blender) on one take; the quality figures of its report."""
     import json
 
-    from mocap.core.run import run_take
+    from mocap.core.run.run import run_take
 
     t0 = time.perf_counter()
     res = run_take(path, out_dir, cfg, background_from=background_from)
@@ -200,7 +201,7 @@ def run(quick: bool = False, verbose: bool = False, end_to_end: bool = True) -> 
     except Exception as exc:  # no network and no cache: nothing to measure
         print(f"bench_real: Pose2Sim demo data unavailable ({exc}); skipped")
         return {}
-    from mocap.core.config import load_config
+    from mocap.core.run.config import load_config
 
     cfg = load_config(overrides=["take.image_scale=0.5"])
     out = {}

@@ -29,9 +29,10 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from mocap.core.report_images import contact_sheet, overlay_mask, save_png  # noqa: E402
-from mocap.core.silhouettes import (  # noqa: E402
-    BackgroundModel, SilhouetteConfig, mask_iou, segment, segment_frames)
+from mocap.core.io.images import contact_sheet, overlay_mask, save_png  # noqa: E402
+from mocap.core.vision.background_model import BackgroundModel  # noqa: E402
+from mocap.core.vision.silhouette_config import SilhouetteConfig  # noqa: E402
+from mocap.core.vision.silhouettes import mask_iou, segment, segment_frames  # noqa: E402
 
 _LUM = np.array([0.114, 0.587, 0.299], np.float32)
 

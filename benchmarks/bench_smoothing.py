@@ -1,4 +1,4 @@
-"""Smoothing the poses (``core.smoothing``, ``[smoothing]``) on the shared motion takes.
+"""Smoothing the poses (``core.animation.smoothing``, ``[smoothing]``) on the shared motion takes.
 
 Data, per shared motion take (``../shared/takes/{S1,S2}_{kick,wave}``, 120 frames, 30 fps):
 
@@ -6,7 +6,7 @@ Data, per shared motion take (``../shared/takes/{S1,S2}_{kick,wave}``, 120 frame
   ``ground_truth/subject.json``'s segment lengths; ``default_model(height, girth)`` where
   that module is not importable);
 * **clean poses**: that model's pose fitted to every ground-truth frame's joints
-  (``core.acquisition.fit_pose_to_joints``, each frame started from the last);
+  (``core.acquisition.pose_fit.fit_pose_to_joints``, each frame started from the last);
 * **noisy poses**: the same fit to the ground-truth joints plus tracking-like noise, fixed
   seed: white Gaussian 15 mm per coordinate plus a slowly varying error (AR(1), rho 0.9,
   stationary 10 mm per coordinate), independently per joint.  Tracking the takes is too
@@ -64,7 +64,7 @@ def model_for(take: Path):
 
         return truth_model(subject)[0]
     except Exception:            # that module is someone else's and may be mid-edit
-        from mocap.core.body_model import default_model
+        from mocap.core.model.anthropometry import default_model
 
         return default_model(float(subject["height_m"]), float(subject.get("girth", 1.0)))
 
@@ -81,7 +81,7 @@ def _noise(shape, seed: int) -> np.ndarray:
 
 
 def _fit_all(model, joints_fj3) -> tuple[np.ndarray, np.ndarray]:
-    from mocap.core.acquisition import fit_pose_to_joints
+    from mocap.core.acquisition.pose_fit import fit_pose_to_joints
 
     tr, rot, prev = [], [], None
     for J in joints_fj3:
@@ -95,8 +95,8 @@ def _fit_all(model, joints_fj3) -> tuple[np.ndarray, np.ndarray]:
 def dev_poses(name: str, frames: int | None = None, seed: int = 0):
     """(model, ground-truth joints (F, 15, 3), clean PoseSequence, noisy PoseSequence) of
     shared take ``name`` (first ``frames`` frames), fits cached in ``out/smoothing/``."""
-    from mocap.core.joints_io import read_joints_csv
-    from mocap.core.poses_io import PoseSequence
+    from mocap.core.io.joints import read_joints_csv
+    from mocap.core.model.poses import PoseSequence
 
     take = TAKES / name
     model = model_for(take)
@@ -151,7 +151,7 @@ def motion_takes(quick: bool) -> list:
 def run(quick: bool = False) -> dict:
     from dataclasses import replace
 
-    from mocap.core.smoothing import SmoothingConfig, smooth_poses
+    from mocap.core.animation.smoothing import SmoothingConfig, smooth_poses
 
     takes = motion_takes(quick)
     if not takes:

@@ -54,7 +54,7 @@ ABLATIONS = {  # on the arms take
 
 def cached_take(motion: str, frames: int) -> Path:
     """The synthetic take, rendered on first use (about 1.4 frames/s)."""
-    from mocap.core.synthetic import TakeSpec, make_take
+    from mocap.core.model.synthetic import TakeSpec, make_take
 
     d = CACHE / f"{motion}_{frames}"
     if not (d / "take.toml").exists():
@@ -71,8 +71,8 @@ def score(joints_csv: Path, take: Path) -> dict:
 
 
 def _run_one(prep, model, take: Path, name: str, cfg, first_pose, gt_joints, write_report=False):
-    from mocap.core.joints_io import write_joints_csv
-    from mocap.core.tracking import track
+    from mocap.core.io.joints import write_joints_csv
+    from mocap.core.tracking.tracker import track
 
     t_cpu = time.process_time()
     res = track(prep, model, cfg, initial_pose=first_pose)
@@ -83,7 +83,7 @@ def _run_one(prep, model, take: Path, name: str, cfg, first_pose, gt_joints, wri
     sc = score(d / "joints.csv", take)
     err = np.linalg.norm(res.joints - gt_joints[:len(res.joints)], axis=2).mean(axis=1) * 1000
     if write_report:
-        from mocap.core.tracking_report import write_report as wr
+        from mocap.core.tracking.report import write_report as wr
 
         wr(d / "report", prep, model, res)
     return res, sc, err, cpu
@@ -98,7 +98,7 @@ def plot_drift(take: Path, names=("both", "motion", "spatial", "with_residue", "
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mocap.core.joints_io import read_joints_csv
+    from mocap.core.io.joints import read_joints_csv
 
     _, gt = read_joints_csv(take / "ground_truth" / "joints.csv")
     fig, ax = plt.subplots(figsize=(10, 4), dpi=100)
@@ -132,10 +132,10 @@ def fast_motion(take: Path, config, stride: int = 3) -> dict:
     ``stride`` times larger), tracked with both cue families and with the silhouette
     alone: where the motion cue earns its keep.  Scored directly against the ground
     truth of those frames (the scorer would count the skipped frames as missing)."""
-    from mocap.core.body_model import BodyModel, Pose
-    from mocap.core.joints_io import read_joints_csv
-    from mocap.core.pipeline import prepare_take
-    from mocap.core.tracking import TrackingConfig, track
+    from mocap.core.model.body_model import BodyModel, Pose
+    from mocap.core.io.joints import read_joints_csv
+    from mocap.core.vision.prepare import prepare_take
+    from mocap.core.tracking.tracker import TrackingConfig, track
 
     model = BodyModel.load_json(take / "ground_truth" / "model.json")
     first = Pose.from_dict(json.loads((take / "ground_truth" / "poses.json").read_text())["poses"][0])
@@ -161,11 +161,11 @@ def fast_motion(take: Path, config, stride: int = 3) -> dict:
 def run(quick: bool = False) -> dict:
     from dataclasses import replace
 
-    from mocap.core.body_model import BodyModel, Pose
-    from mocap.core.config import load_config
-    from mocap.core.joints_io import read_joints_csv
-    from mocap.core.pipeline import prepare_take
-    from mocap.core.tracking import TrackingConfig
+    from mocap.core.model.body_model import BodyModel, Pose
+    from mocap.core.run.config import load_config
+    from mocap.core.io.joints import read_joints_csv
+    from mocap.core.vision.prepare import prepare_take
+    from mocap.core.tracking.tracker import TrackingConfig
 
     # read once: other stages' sections may change on disk during a long run
     config = load_config()

@@ -1,9 +1,9 @@
 """Visual hull: frames/s at 2 cm and 1 cm, against Open3D and a naive projection.
 
-Scene: 8 cameras of 648 x 484 in a ring (``core.synthetic.ring_rig``, radius 3.6 m, no lens
+Scene: 8 cameras of 648 x 484 in a ring (``core.model.synthetic.ring_rig``, radius 3.6 m, no lens
 distortion so that Open3D, which has no distortion model, sees the same geometry), the
-project's super-quadric body (``core.body_model.default_model``) in several poses of the
-synthetic motion, rasterised by ``core.render`` into exact masks, and the
+project's super-quadric body (``core.model.anthropometry.default_model``) in several poses of the
+synthetic motion, rasterised by ``core.model.render`` into exact masks, and the
 2.4 x 2.4 x 2.2 m capture volume of DESIGN.md.
 
 Figures (``run``), all measured side by side in one run:
@@ -44,10 +44,10 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from mocap.core.body_model import default_model  # noqa: E402
-from mocap.core.render import rasterize  # noqa: E402
-from mocap.core.synthetic import motion, ring_rig  # noqa: E402
-from mocap.core.visual_hull import CaptureVolume, HullCarver, carve_reference  # noqa: E402
+from mocap.core.model.anthropometry import default_model  # noqa: E402
+from mocap.core.model.render import rasterize  # noqa: E402
+from mocap.core.model.synthetic import motion, ring_rig  # noqa: E402
+from mocap.core.vision.visual_hull import CaptureVolume, HullCarver, carve_reference  # noqa: E402
 
 SIZE = (648, 484)
 VOLUME = CaptureVolume.around((0.0, 0.0), (2.4, 2.4, 2.2))
@@ -150,7 +150,7 @@ def _picture(rig, masks, vox, path: Path) -> None:
     outside the capture volume, e.g. a foot of the synthetic motion below the floor))."""
     import cv2
 
-    from mocap.core.report_images import contact_sheet, save_png
+    from mocap.core.io.images import contact_sheet, save_png
 
     tiles, titles = [], []
     P = vox.centres

@@ -1,72 +1,21 @@
-"""The pipeline configuration: one commented TOML file, a section per stage.
+"""The configuration's machinery, with no stage in it: a :class:`Config` of frozen
+section dataclasses, values checked against their type hints, ``section.key=value``
+overrides (:func:`parse_override`).
 
-``mocap.toml`` at the package root is the documented default.  :func:`load_config`
-parses a user's file once into frozen dataclasses (one per section, each defined next to
-the stage that uses it), fills in defaults, checks types, and rejects unknown sections and
-keys with a message that lists the valid ones.  CLI flags override single values with
-``section.key=value`` strings (:func:`parse_override`).
+Each section's dataclass is defined with the stage that uses it; they are collected at
+the top, in :mod:`mocap.core.run.config`, whose :func:`~mocap.core.run.config.load_config`
+reads ``mocap.toml`` (the documented default) or a user's file.
 """
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
 import typing
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from .errors import ConfigError
 
-__all__ = ["Config", "TakeConfig", "load_config", "parse_override", "DEFAULT_CONFIG_PATH", "section_types"]
-
-DEFAULT_CONFIG_PATH = Path(__file__).resolve().parents[1] / "mocap.toml"
-
-
-@dataclass(frozen=True)
-class TakeConfig:
-    """[take]: how a take folder is read."""
-
-    #: frame rate override (frames/s); 0 = from the videos (or take.toml, else 30)
-    fps: float = 0.0
-    #: first frame to process (0-based)
-    start: int = 0
-    #: frame after the last one to process; -1 = to the end
-    stop: int = -1
-    #: use the shortest camera when frame counts differ (else it is an error)
-    truncate: bool = False
-    #: world up axis of the calibration ("z" or "y")
-    up_axis: str = "z"
-    #: process images resized by this factor (0.5 for 1080p footage: 4x fewer pixels)
-    image_scale: float = 1.0
-
-    def __post_init__(self):
-        if self.fps < 0 or not math.isfinite(self.fps):
-            raise ConfigError(f"[take] fps must be >= 0, got {self.fps}")
-        if self.start < 0:
-            raise ConfigError(f"[take] start must be >= 0, got {self.start}")
-        if self.stop != -1 and self.stop <= self.start:
-            raise ConfigError(f"[take] stop must be -1 or greater than start ({self.start}), got {self.stop}")
-        if not (0.05 <= self.image_scale <= 1.0):
-            raise ConfigError(f"[take] image_scale must be in [0.05, 1], got {self.image_scale}")
-        if self.up_axis not in ("z", "y"):
-            raise ConfigError(f"[take] up_axis must be 'z' or 'y', got {self.up_axis!r}")
-
-
-def section_types() -> dict[str, type]:
-    """Section name -> dataclass, from the stage modules that own them."""
-    from .acquisition import AcquisitionConfig
-    from .bottomup import BottomUpConfig
-    from .contacts import ContactsConfig
-    from .refinement import RefinementConfig
-    from .silhouettes import SilhouetteConfig
-    from .smoothing import SmoothingConfig
-    from .tracking import TrackingConfig
-    from .visual_hull import HullConfig
-
-    return {"take": TakeConfig, "silhouettes": SilhouetteConfig, "visual_hull": HullConfig,
-            "bottom_up": BottomUpConfig, "acquisition": AcquisitionConfig,
-            "refinement": RefinementConfig, "tracking": TrackingConfig,
-            "smoothing": SmoothingConfig, "contacts": ContactsConfig}
+__all__ = ['Config', 'parse_override']
 
 
 @dataclass(frozen=True)
@@ -152,34 +101,3 @@ def parse_override(text: str):
     except tomllib.TOMLDecodeError:
         value = rhs.strip()
     return section.strip(), key.strip(), value
-
-
-def load_config(path=None, overrides=()) -> Config:
-    """Read ``path`` (default: the packaged mocap.toml), apply ``overrides``, validate.
-
-    ``overrides`` is an iterable of ``"section.key=value"`` strings or (section, key, value).
-    """
-    path = Path(path) if path is not None else DEFAULT_CONFIG_PATH
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"configuration file {path} does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    types = section_types()
-    for item in overrides:
-        s, k, v = parse_override(item) if isinstance(item, str) else item
-        if s not in types:
-            raise ConfigError(f"override {s}.{k}: unknown section [{s}]; valid: {', '.join(sorted(types))}")
-        data.setdefault(s, {})[k] = v
-    unknown = sorted(set(data) - set(types))
-    if unknown:
-        raise ConfigError(f"{path}: unknown section(s) {', '.join('[' + u + ']' for u in unknown)}; "
-                          f"valid sections: {', '.join(sorted(types))}")
-    sections = {}
-    for name, cls in types.items():
-        table = data.get(name, {})
-        if not isinstance(table, dict):
-            raise ConfigError(f"{path}: [{name}] must be a table")
-        sections[name] = _build(cls, table, f"{path.name} [{name}]")
-    return Config(sections=sections, source=str(path))

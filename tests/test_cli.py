@@ -20,7 +20,7 @@ def test_bad_config_key_reported(tmp_path, capsys):
 
 
 def test_convert_qca_to_toml(pose2sim_dir, tmp_path, capsys):
-    from mocap.core.calibration import read_calibration
+    from mocap.core.io.calibration import read_calibration
 
     qca = pose2sim_dir / "Pose2Sim" / "Demo_SinglePerson" / "calibration" / "Calib.qca.txt"
     out = tmp_path / "calibration.toml"
@@ -37,7 +37,7 @@ def test_console_script_runs_as_module():
 
 
 def test_demo_on_a_small_synthetic_take(tmp_path, capsys):
-    from mocap.core import synthetic as S
+    from mocap.core.model import synthetic as S
 
     take = S.make_take(tmp_path / "take", S.TakeSpec(n_cameras=2, size=(160, 120), frames=3))
     assert main(["demo", str(take), "--out", str(tmp_path / "out"), "--quiet"]) == 0

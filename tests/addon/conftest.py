@@ -28,7 +28,7 @@ PKG = f"bl_ext.{REPO}.{EXT_ID}"
 
 
 class Ext(types.SimpleNamespace):
-    """The enabled extension's modules (``ext.camera``, ``ext.mod("core.camera")``) and
+    """The enabled extension's modules (``ext.camera``, ``ext.mod("core.io.camera")``) and
     ``drain`` (the extension's own) and :func:`smooth_motion`."""
 
     def mod(self, name: str):
@@ -71,9 +71,11 @@ def ext(tmp_path_factory):
     if mod is None or errors:
         raise RuntimeError(f"could not enable {PKG}: {errors}")
     e = Ext(pkg=PKG, smooth_motion=smooth_motion)
-    for name in ("camera", "calibration", "body_model", "blender_convert", "poses_io", "take",
-                 "errors", "render"):
-        setattr(e, name, e.mod(f"core.{name}"))
+    for name, module in (("camera", "io.camera"), ("calibration", "io.calibration"), ("take", "io.take"),
+                         ("body_model", "model.body_model"), ("anthropometry", "model.anthropometry"),
+                         ("poses", "model.poses"), ("render", "model.render"),
+                         ("blender_convert", "animation.blender_convert"), ("errors", "errors")):
+        setattr(e, name, e.mod(f"core.{module}"))
     for name in ("rig_import", "armature", "bake", "export", "headless"):
         setattr(e, name, e.mod(f"addon.{name}"))
     e.drain = e.headless.drain  # the extension's own step-generator driver

@@ -20,7 +20,7 @@ def _pose_bones_in_model_order(ext, arm_obj, model):
 
 @pytest.fixture
 def built(ext, scene):
-    model = ext.body_model.default_model(1.80, 1.1)
+    model = ext.anthropometry.default_model(1.80, 1.1)
     arm_obj, mesh_obj = ext.armature.build_body(scene, model)
     return model, arm_obj, mesh_obj
 
@@ -44,7 +44,7 @@ def test_build_model_operator_default_model(ext, scene):
 def test_build_model_operator_from_json_and_bad_file(ext, scene, tmp_path):
     import bpy
 
-    model = ext.body_model.default_model(1.9, 0.9)
+    model = ext.anthropometry.default_model(1.9, 0.9)
     model.save_json(tmp_path / "model.json")
     scene.mocap.model_path = str(tmp_path / "model.json")
     assert bpy.ops.mocap.build_model() == {'FINISHED'}
@@ -95,7 +95,7 @@ def test_bake_keys_every_frame_and_reproduces_the_poses(ext, built):
     model, arm_obj, mesh_obj = built
     n = 48
     tr, rv = ext.smooth_motion(n, seed=3, spin=5 * np.pi)
-    seq = ext.poses_io.PoseSequence(np.arange(n) + 7, tr, rv, None, fps=30.0)
+    seq = ext.poses.PoseSequence(np.arange(n) + 7, tr, rv, None, fps=30.0)
     scene = bpy.context.scene
     res = ext.bake.bake(arm_obj, model, seq, take_name="walk", frame_start=1,
                         rest_root=ext.armature.rest_root_of(arm_obj), scene=scene)
@@ -151,7 +151,7 @@ def test_second_take_gets_its_own_track(ext, built):
     rest = ext.armature.rest_root_of(arm_obj)
     for name, seed in (("take_a", 1), ("take_b", 2)):
         tr, rv = ext.smooth_motion(20, seed=seed)
-        ext.bake.bake(arm_obj, model, ext.poses_io.PoseSequence(np.arange(20), tr, rv, None),
+        ext.bake.bake(arm_obj, model, ext.poses.PoseSequence(np.arange(20), tr, rv, None),
                       take_name=name, rest_root=rest)
     tracks = {t.name: t for t in arm_obj.animation_data.nla_tracks}
     assert set(tracks) == {"take_a", "take_b"}
@@ -166,7 +166,7 @@ def test_bake_operator_from_poses_json(ext, scene, tmp_path):
     tr, rv = ext.smooth_motion(30, seed=4)
     take = tmp_path / "my_take"
     take.mkdir()
-    ext.poses_io.write_poses_json(take / "poses.json", ext.poses_io.PoseSequence(np.arange(30), tr, rv, None, fps=60))
+    ext.poses.write_poses_json(take / "poses.json", ext.poses.PoseSequence(np.arange(30), tr, rv, None, fps=60))
     scene.mocap.poses_path = str(take / "poses.json")
     assert bpy.ops.mocap.bake() == {'FINISHED'}
     arm = scene.mocap.armature
@@ -194,7 +194,7 @@ def test_cancelled_bake_leaves_no_action(ext, built):
 
     model, arm_obj, _ = built
     tr, rv = ext.smooth_motion(10)
-    gen = ext.bake.bake_iter(arm_obj, model, ext.poses_io.PoseSequence(np.arange(10), tr, rv, None),
+    gen = ext.bake.bake_iter(arm_obj, model, ext.poses.PoseSequence(np.arange(10), tr, rv, None),
                              take_name="x", rest_root=ext.armature.rest_root_of(arm_obj))
     for _ in range(4):
         next(gen)

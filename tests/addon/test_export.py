@@ -34,10 +34,10 @@ def exported(ext, tmp_path_factory):
 
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
-    model = ext.body_model.default_model(1.72, 1.0)
+    model = ext.anthropometry.default_model(1.72, 1.0)
     arm, mesh = ext.armature.build_body(scene, model)
     tr, rv = ext.smooth_motion(N_FRAMES, seed=11, spin=3 * np.pi)
-    seq = ext.poses_io.PoseSequence(np.arange(N_FRAMES), tr, rv, None, fps=FPS)
+    seq = ext.poses.PoseSequence(np.arange(N_FRAMES), tr, rv, None, fps=FPS)
     rest_root = ext.armature.rest_root_of(arm)
     ext.bake.bake(arm, model, seq, take_name="walk", rest_root=rest_root, scene=scene)
     out = tmp_path_factory.mktemp("export")
@@ -102,7 +102,7 @@ def test_bvh_round_trip_y_up(exported, ext):
     # Y up: the root's OFFSET is (x, height of the trunk origin, z); the trunk origin lies
     # the hip joints' offset below the pelvis
     root_offset = [float(v) for v in text.split("OFFSET", 1)[1].split("\n", 1)[0].split()]
-    below = ext.body_model.default_model(1.72, 1.0).segments[9].offset[2]
+    below = ext.anthropometry.default_model(1.72, 1.0).segments[9].offset[2]
     assert root_offset[1] == pytest.approx(exported[1][0][2] - below, abs=1e-5)
     assert f"Frames: {N_FRAMES}" in text
 
@@ -127,8 +127,8 @@ def test_export_operator_writes_chosen_formats(ext, scene, tmp_path):
 
     assert bpy.ops.mocap.build_model() == {'FINISHED'}
     tr, rv = ext.smooth_motion(10)
-    ext.poses_io.write_poses_json(tmp_path / "poses.json",
-                                  ext.poses_io.PoseSequence(np.arange(10), tr, rv, None))
+    ext.poses.write_poses_json(tmp_path / "poses.json",
+                                  ext.poses.PoseSequence(np.arange(10), tr, rv, None))
     scene.mocap.poses_path = str(tmp_path / "poses.json")
     assert bpy.ops.mocap.bake() == {'FINISHED'}
     s = scene.mocap
@@ -168,8 +168,8 @@ def test_headless_bake_writes_all_outputs(ext, scene, tmp_path):
     take = tmp_path / "take1"
     _write_take(ext, take, n)
     tr, rv = ext.smooth_motion(n)
-    ext.poses_io.write_poses_json(tmp_path / "poses.json",
-                                  ext.poses_io.PoseSequence(np.arange(n), tr, rv, None, fps=25))
+    ext.poses.write_poses_json(tmp_path / "poses.json",
+                                  ext.poses.PoseSequence(np.arange(n), tr, rv, None, fps=25))
     out = tmp_path / "out"
     rc = ext.headless.main(["bake", "--poses", str(tmp_path / "poses.json"), "--out", str(out),
                             "--take", str(take)])
@@ -192,8 +192,8 @@ def test_headless_bake_writes_all_outputs(ext, scene, tmp_path):
 def test_blender_bake_script_runs_as_a_script(ext, tmp_path):
     """``blender -b -P addon/blender_bake.py -- bake ...``: here with the bpy module."""
     tr, rv = ext.smooth_motion(8)
-    ext.poses_io.write_poses_json(tmp_path / "poses.json",
-                                  ext.poses_io.PoseSequence(np.arange(8), tr, rv, None))
+    ext.poses.write_poses_json(tmp_path / "poses.json",
+                                  ext.poses.PoseSequence(np.arange(8), tr, rv, None))
     root = Path(__file__).resolve().parents[2]
     script = root / "addon" / "blender_bake.py"
     proc = subprocess.run([sys.executable, str(script), "--", "bake", "--poses", str(tmp_path / "poses.json"),

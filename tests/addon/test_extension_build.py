@@ -132,7 +132,7 @@ def test_split_build_and_validate(builder, manifest, tmp_path):
         assert wheels == {w[2:] for by_py in by_platform[plat].values() for w in by_py.values()}, z.name
         assert len(wheels) == 3, z.name                 # scipy cp311 and cp313, one abi3 cv2
         for needed in ("__init__.py", "blender_manifest.toml", "addon/__init__.py", "addon/operators.py",
-                       "core/blender_convert.py", "core/body_model.py", "mocap.toml"):
+                       "core/animation/blender_convert.py", "core/model/body_model.py", "mocap.toml"):
             assert needed in names, (z.name, needed)
         for n in names:
             assert not n.startswith(("tests/", "benchmarks/", "build/", "out/", ".")), n

@@ -15,7 +15,7 @@ OUTPUTS = ("take.blend", "take.glb", "take.fbx", "take.bvh", "joints.csv", "pose
 
 @pytest.fixture(scope="module")
 def small_take(ext, tmp_path_factory):
-    S = ext.mod("core.synthetic")
+    S = ext.mod("core.model.synthetic")
     spec = S.TakeSpec(n_cameras=4, size=(320, 240), frames=8, motion="rom", seed=7)
     return S.make_take(tmp_path_factory.mktemp("hrun") / "hrun_take", spec)
 
@@ -46,7 +46,7 @@ def test_cli_command_run_inside_blender(ext, scene, small_take, tmp_path):
     # the glb re-imports with the tracked motion: the head bone's base is the head
     # segment's origin of the tracked pose (model.json + poses.json), within 1 mm
     model = ext.body_model.BodyModel.load_json(out / "model.json")
-    seq = ext.poses_io.read_poses_json(out / "poses.json")
+    seq = ext.poses.read_poses_json(out / "poses.json")
     sc = bpy.context.scene
     sc.render.fps, sc.render.fps_base = int(round(seq.fps)), 1.0   # glTF keys are in seconds
     bpy.ops.import_scene.gltf(filepath=str(out / "take.glb"))

@@ -9,7 +9,7 @@ import pytest
 
 @pytest.fixture(scope="module")
 def small_take(ext, tmp_path_factory):
-    S = ext.mod("core.synthetic")
+    S = ext.mod("core.model.synthetic")
     spec = S.TakeSpec(n_cameras=5, size=(320, 240), frames=12, motion="rom", seed=5)
     return S.make_take(tmp_path_factory.mktemp("optake") / "op_take", spec)
 
@@ -32,7 +32,7 @@ def test_track_operator_tracks_and_bakes(ext, scene, small_take, tmp_path):
     assert action.name == "op_take"
     assert (scene.frame_start, scene.frame_end) == (1, 12)
     # the baked armature reproduces the tracked joints (within 1 mm) at a few frames
-    jio = ext.mod("core.joints_io")
+    jio = ext.mod("core.io.joints")
     frames, J = jio.read_joints_csv(out / "joints.csv")
     _, G = jio.read_joints_csv(small_take / "ground_truth" / "joints.csv")
     assert np.nanmean(np.linalg.norm(J - G, axis=2)) < 0.03
@@ -41,7 +41,7 @@ def test_track_operator_tracks_and_bakes(ext, scene, small_take, tmp_path):
         scene.frame_set(f + 1)
         pos = np.array(arm.matrix_world @ head.head)
         model = ext.armature.model_of(arm)
-        pose = ext.poses_io.read_poses_json(out / "poses.json").pose(f)
+        pose = ext.poses.read_poses_json(out / "poses.json").pose(f)
         T = model.forward_kinematics(pose)
         assert np.linalg.norm(pos - T[2, :3, 3]) < 1e-3
 

@@ -1,6 +1,6 @@
 """The baked model seen through an imported camera lines up with the footage.
 
-Footage: core's own rasteriser (``core.render``) paints the posed body into a camera
+Footage: core's own rasteriser (``core.model.render``) paints the posed body into a camera
 with fx != fy and an off-centre principal point, over a textured background, as an
 image-sequence take.  The take is imported (cameras + footage), the model built and the
 poses baked; Blender's Workbench render of each camera must cover the same pixels as
@@ -47,14 +47,14 @@ def _make_take(ext, folder, model, seq):
 def test_workbench_render_lines_up_with_core_footage(ext, scene, tmp_path):
     import bpy
 
-    model = ext.body_model.default_model(1.75)
+    model = ext.anthropometry.default_model(1.75)
     n = 4
     tr, rv = ext.smooth_motion(n, seed=5)
     tr[:, 2] = model.standing_pose().root_translation[2] + 0.05
-    seq = ext.poses_io.PoseSequence(np.arange(n), tr, rv, None, fps=30)
+    seq = ext.poses.PoseSequence(np.arange(n), tr, rv, None, fps=30)
     take = tmp_path / "take"
     rig, masks = _make_take(ext, take, model, seq)
-    ext.poses_io.write_poses_json(tmp_path / "poses.json", seq)
+    ext.poses.write_poses_json(tmp_path / "poses.json", seq)
     ext.headless.bake_take(tmp_path / "out", tmp_path / "poses.json", take_dir=take, outputs=())
     scene = bpy.context.scene
     preview = ext.mod("addon.preview")

@@ -10,10 +10,10 @@ N = 8
 
 
 def _bake_source(ext, scene):
-    model = ext.body_model.default_model(1.75, 1.0)
+    model = ext.anthropometry.default_model(1.75, 1.0)
     arm, _ = ext.armature.build_body(scene, model)
     tr, rv = ext.smooth_motion(N, seed=3)
-    seq = ext.poses_io.PoseSequence(np.arange(N), tr, rv, None, fps=30.0)
+    seq = ext.poses.PoseSequence(np.arange(N), tr, rv, None, fps=30.0)
     ext.bake.bake(arm, model, seq, take_name="src", rest_root=ext.armature.rest_root_of(arm), scene=scene)
     return arm
 
@@ -76,7 +76,7 @@ def _build_target(scene, source, bones: dict, *, a_pose_deg=40.0, scale=0.85, se
 def test_retarget_operator_directions_within_a_degree(ext, scene, map_name):
     import bpy
 
-    core_rt = ext.mod("core.retarget")
+    core_rt = ext.mod("core.animation.retarget")
     bones = core_rt.load_map(map_name).bones
     src = _bake_source(ext, scene)
     tgt = _build_target(scene, src, bones)
@@ -103,7 +103,7 @@ def test_retarget_operator_reports_a_wrong_map(ext, scene):
     import bpy
 
     src = _bake_source(ext, scene)
-    tgt = _build_target(scene, src, ext.mod("core.retarget").load_map("mixamo").bones)
+    tgt = _build_target(scene, src, ext.mod("core.animation.retarget").load_map("mixamo").bones)
     scene.mocap.armature = src
     bpy.context.view_layer.objects.active = tgt
     with pytest.raises(RuntimeError, match="lacks the map's root bone 'pelvis'"):

@@ -2,7 +2,8 @@ import dataclasses
 
 import pytest
 
-from mocap.core.config import DEFAULT_CONFIG_PATH, load_config, parse_override, section_types
+from mocap.core.run.config import DEFAULT_CONFIG_PATH, load_config, section_types
+from mocap.core.config import parse_override
 from mocap.core.errors import ConfigError
 
 

@@ -1,0 +1,744 @@
+"""Calibrating a rig from synchronised footage of a board waved through the volume.
+
+``calibrate(FOOTAGE, board, OUT.toml)`` takes a folder laid out like a take
+(``videos/<camera>.mp4`` or ``images/<camera>/000000.png``, no calibration needed) and
+gives the Pose2Sim / anipose ``calibration.toml`` the rest of the pipeline reads.  Stages:
+
+1. **Detection** (:func:`detect_footage`): every frame of every camera, the board's inner
+   corners (ChArUco: ``cv2.aruco.CharucoDetector``; checkerboard:
+   ``cv2.findChessboardCorners`` + ``cornerSubPix``).  OpenCV 4.11's ChArUco corners lie
+   half a pixel right of and below the pixel-centre convention the project uses (measured
+   on rendered boards with exactly known edges, see the tests), so 0.5 px is taken off.
+   A view needs ``min_corners`` non-collinear corners.
+2. **Intrinsics** per camera (:func:`calibrate_intrinsics`): ``cv2.calibrateCamera`` on up
+   to ``max_intrinsic_views`` views spread over the take; OpenCV distortion k1 k2 p1 p2
+   (plus k3 with ``k3=True``).  Then every view's board pose by planar PnP (IPPE); views
+   seen more obliquely than ``max_view_angle_deg`` are dropped (their corners are poor).
+3. **Initial extrinsics**: the camera graph (edge weight = frames in which both cameras see
+   the board) must be connected, else the error names the separate groups.  A maximum
+   spanning tree from the best-linked camera chains robustly averaged relative poses
+   (chordal rotation mean and median translation over the shared frames, 5-degree
+   outliers dropped).
+4. **Bundle adjustment** (:func:`bundle_adjust`): every frame in which two or more
+   cameras see the board; parameters: each camera's rvec, tvec (the first camera of the
+   tree is the gauge, fixed), optionally its intrinsics (fx fy cx cy + distortion), and
+   each frame's board pose.  ``scipy.optimize.least_squares`` (TRF, sparse Jacobian
+   pattern, ``soft_l1`` loss whose scale is twice the first pass's median residual,
+   0.25-1 px), residuals of all observations at once;
+   observations off by more than max(3 px, 4 x median) are dropped and it runs again.
+5. **World frame**: ``floor_frame=N`` (a frame in which the board lies on the floor,
+   printed side up): origin at inner corner ``origin_corner``, X along the board's x,
+   Y = -board y, Z up, metres (the board's own scale).  Else ``world_from_camera=NAME``:
+   that camera's frame (OpenCV axes), the first camera by default.
+6. **Writing**: :func:`~.calibration.write_toml`, and a report folder: ``summary.json`` /
+   ``summary.txt`` (reprojection error per camera: median, 95th percentile, RMS, in
+   pixels), ``rig.png`` (the rig from above and from the side with the board poses) and
+   ``detections/`` (a few frames with detected corners in green and the calibrated
+   reprojection in red).
+
+Problems a user can fix raise :class:`~.errors.CalibrateError` (one line, naming the
+camera / file): footage that cannot be read or is not in sync (frame counts differ), a
+camera that never sees the board, a board file that does not match the printed board,
+cameras that share too few views to be linked.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .board import Board, aruco_dictionaries
+from ..io.calibration import natural_key, write_toml
+from ..io.camera import Camera, Rig
+from ..errors import CalibrateError, MocapError
+
+__all__ = ["calibrate", "open_footage", "detect_footage", "calibrate_intrinsics", "bundle_adjust",
+           "Footage", "Detections", "CalibrationResult", "rodrigues_batch"]
+
+CHARUCO_OFFSET_PX = 0.5  # OpenCV's ChArUco corners minus the pixel-centre convention
+
+
+# ---------------------------------------------------------------------- footage
+@dataclass(frozen=True)
+class Footage:
+    """Synchronised board footage: one frame source per camera (names sorted naturally)."""
+
+    path: Path
+    names: list
+    sources: tuple
+    frame_count: int
+
+    @property
+    def sizes(self) -> list:
+        return [s.size for s in self.sources]
+
+
+def open_footage(path) -> Footage:
+    """Open a folder of board footage (``videos/<camera>.<ext>``, ``images/<camera>/``, or
+    video files directly in the folder), headers only; the frame counts must agree."""
+    from ..io.take import VIDEO_EXTENSIONS, _probe_images, _probe_video
+
+    root = Path(path)
+    if not root.is_dir():
+        raise CalibrateError(f"{root}: board footage folder not found (expected a folder with "
+                             f"videos/<camera>.mp4 or images/<camera>/000000.png)")
+    found: dict = {}
+    for folder in (root / "videos", root):
+        if folder.is_dir():
+            for p in sorted(folder.iterdir()):
+                if p.is_file() and p.suffix.lower() in VIDEO_EXTENSIONS:
+                    if p.stem in found:
+                        raise CalibrateError(f"{p}: camera '{p.stem}' has several videos; keep one")
+                    found[p.stem] = ("video", p)
+        if found:
+            break
+    if not found and (root / "images").is_dir():
+        for p in sorted((root / "images").iterdir()):
+            if p.is_dir():
+                found[p.name] = ("images", p)
+    if not found:
+        raise CalibrateError(f"{root}: no board footage: expected videos/<camera>.mp4 "
+                             f"(.mp4 .avi .mov .mkv) or images/<camera>/000000.png")
+    names = sorted(found, key=natural_key)
+    if len(names) < 2:
+        raise CalibrateError(f"{root}: only camera '{names[0]}' has footage; a rig needs two or more")
+    warnings: list = []
+    try:
+        sources = tuple(_probe_video(found[n][1], warnings) if found[n][0] == "video"
+                        else _probe_images(found[n][1]) for n in names)
+    except MocapError as exc:
+        raise CalibrateError(str(exc)) from None
+    counts = {n: s.frame_count for n, s in zip(names, sources)}
+    if len(set(counts.values())) > 1:
+        listing = ", ".join(f"{k}: {v}" for k, v in counts.items())
+        raise CalibrateError(f"{root}: the cameras' footage is not synchronised: frame counts differ "
+                             f"({listing}); trim every recording to the same synchronised range")
+    return Footage(root, names, sources, int(next(iter(counts.values()))))
+
+
+# ---------------------------------------------------------------------- detection
+@dataclass
+class Detections:
+    """Board corners found in the footage, one row per (camera, frame, corner).
+
+    ``cam``, ``frame``, ``corner`` : (M,) int; ``uv`` : (M, 2) pixels (pixel-centre
+    convention).  ``markers`` : per camera, board markers seen over all frames;
+    ``foreign`` : per camera, markers of the dictionary whose ids are not on the board.
+    """
+
+    names: list
+    sizes: list
+    n_frames: int
+    cam: np.ndarray
+    frame: np.ndarray
+    corner: np.ndarray
+    uv: np.ndarray
+    markers: list = field(default_factory=list)
+    foreign: list = field(default_factory=list)
+    foreign_ids: set = field(default_factory=set)
+
+    def views(self, c: int) -> dict:
+        """``{frame: (corner ids (n,), uv (n, 2))}`` of camera ``c``."""
+        sel = np.nonzero(self.cam == c)[0]
+        out = {}
+        if not sel.size:
+            return out
+        fr = self.frame[sel]
+        cuts = np.nonzero(np.diff(fr))[0] + 1
+        for part in np.split(sel, cuts):
+            out[int(self.frame[part[0]])] = (self.corner[part], self.uv[part])
+        return out
+
+
+class _Detector:
+    def __init__(self, board: Board, min_corners: int):
+        import cv2
+
+        self.board, self.min_corners = board, min_corners
+        if board.type == "charuco":
+            p = cv2.aruco.DetectorParameters()
+            self.det = cv2.aruco.CharucoDetector(board.cv_board(), cv2.aruco.CharucoParameters(), p)
+            self.ids = set(int(i) for i in board.cv_board().getIds().ravel())
+
+    def __call__(self, gray):
+        """(corner ids, uv, board markers, foreign marker ids) of one grey frame."""
+        import cv2
+
+        b = self.board
+        if b.type == "charuco":
+            cc, ci, _, mi = self.det.detectBoard(gray)
+            mids = [] if mi is None else [int(i) for i in mi.ravel()]
+            foreign = [i for i in mids if i not in self.ids]
+            if ci is None or len(ci) < self.min_corners:
+                return None, None, len(mids) - len(foreign), foreign
+            ids = ci.ravel().astype(np.int64)
+            if b.cv_board().checkCharucoCornersCollinear(ci):
+                return None, None, len(mids) - len(foreign), foreign
+            return ids, cc.reshape(-1, 2).astype(np.float64) - CHARUCO_OFFSET_PX, len(mids) - len(foreign), foreign
+        flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
+        ok, c = cv2.findChessboardCorners(gray, b.inner, flags=flags)
+        if not ok:
+            return None, None, 0, []
+        side = np.linalg.norm(c[1, 0] - c[0, 0])
+        w = int(np.clip(0.3 * side, 2, 10))
+        c = cv2.cornerSubPix(gray, c, (w, w), (-1, -1),
+                             (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-3))
+        return np.arange(b.n_corners), c.reshape(-1, 2).astype(np.float64), 0, []
+
+
+def detect_footage(footage: Footage, board: Board, *, step: int = 1, min_corners: int = 6,
+                   workers: int = 2, progress: Callable | None = None) -> Detections:
+    """Board corners in every ``step``-th frame of every camera (cameras on ``workers``
+    threads; OpenCV releases the GIL while decoding and detecting)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ..io.take import to_gray
+
+    frames = list(range(0, footage.frame_count, max(1, int(step))))
+    done = [0]
+
+    def one(k):
+        det = _Detector(board, min_corners)
+        reader = footage.sources[k].reader()
+        rows, markers, foreign, fids = [], 0, 0, set()
+        try:
+            for f in frames:
+                ids, uv, nm, fr = det(to_gray(reader.read(f)))
+                markers += nm
+                foreign += len(fr)
+                fids.update(fr)
+                if ids is not None:
+                    rows.append((np.full(len(ids), f), ids, uv))
+                done[0] += 1
+                if progress is not None and k == 0:
+                    progress(done[0], len(frames) * len(footage.names))
+        except MocapError as exc:
+            raise CalibrateError(str(exc)) from None
+        finally:
+            reader.close()
+        return rows, markers, foreign, fids
+
+    with ThreadPoolExecutor(max(1, workers)) as ex:
+        results = list(ex.map(one, range(len(footage.names))))
+    cam, fr, co, uv = [], [], [], []
+    for k, (rows, _, _, _) in enumerate(results):
+        for f, ids, p in rows:
+            cam.append(np.full(len(ids), k))
+            fr.append(f)
+            co.append(ids)
+            uv.append(p)
+    cat = (lambda a, dt: np.concatenate(a).astype(dt) if a else np.zeros(0, dt))
+    return Detections(list(footage.names), footage.sizes, footage.frame_count, cat(cam, np.int64),
+                      cat(fr, np.int64), cat(co, np.int64),
+                      np.concatenate(uv) if uv else np.zeros((0, 2)),
+                      [r[1] for r in results], [r[2] for r in results],
+                      set().union(*[r[3] for r in results]))
+
+
+def _check_detections(det: Detections, footage: Footage, board: Board, where: str) -> None:
+    """Turn 'nothing found' into the error that says why (board file, camera, footage)."""
+    seen = [int(np.unique(det.frame[det.cam == k]).size) for k in range(len(det.names))]
+    if not any(seen):
+        if board.type == "checkerboard":
+            raise CalibrateError(f"{where}: no camera found the {board.inner[0]}x{board.inner[1]} inner "
+                                 f"corners of the checkerboard in any frame; check squares_x / squares_y "
+                                 f"(squares, not inner corners) and that the whole board is in view")
+        if det.foreign_ids and not sum(det.markers):
+            ids = sorted(det.foreign_ids)
+            raise CalibrateError(f"{where}: the footage shows {board.dictionary} markers with ids "
+                                 f"{ids[0]}..{ids[-1]} but the board file's {board.squares_x}x{board.squares_y} "
+                                 f"board has ids 0..{board.squares_x * board.squares_y // 2 - 1}: the board file "
+                                 f"does not match the printed board (squares_x, squares_y)")
+        if sum(det.markers):
+            raise CalibrateError(f"{where}: markers of the board were found but no chessboard corners "
+                                 f"between them: the board file does not match the printed board (check "
+                                 f"squares_x / squares_y and legacy = true for boards from OpenCV < 4.6)")
+        other = _sniff_dictionary(footage, board)
+        hint = (f"the footage shows markers of {other}: set dictionary = \"{other}\" in the board file"
+                if other else "is the board in view, lit, sharp, and its file right?")
+        raise CalibrateError(f"{where}: no marker of {board.dictionary} found in any frame of any "
+                             f"camera; {hint}")
+    for k, n in enumerate(seen):
+        if n == 0:
+            src = footage.sources[k].path
+            raise CalibrateError(f"camera '{det.names[k]}' ({src}) never sees the board "
+                                 f"(no frame with enough corners); film the board "
+                                 f"where this camera sees it too, or leave its footage out")
+
+
+def _sniff_dictionary(footage: Footage, board: Board) -> str | None:
+    """The first predefined dictionary whose markers show in a few frames, if any."""
+    import cv2
+
+    from ..io.take import to_gray
+
+    names = sorted((n for n in aruco_dictionaries() if n != board.dictionary and "APRILTAG" not in n),
+                   key=natural_key)  # the smallest dictionary of a family first (they nest)
+    frames = np.linspace(0, footage.frame_count - 1, min(5, footage.frame_count)).astype(int)
+    for src in footage.sources[:2]:
+        r = src.reader()
+        try:
+            imgs = [to_gray(r.read(int(f))) for f in frames]
+        finally:
+            r.close()
+        for n in names:
+            d = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, n)))
+            if any(d.detectMarkers(im)[1] is not None and len(d.detectMarkers(im)[1]) >= 2 for im in imgs):
+                return n
+    return None
+
+
+# ---------------------------------------------------------------------- rotations
+def rodrigues_batch(r_n3) -> np.ndarray:
+    """Rodrigues vectors (N, 3) radians -> rotation matrices (N, 3, 3), vectorised."""
+    r = np.asarray(r_n3, dtype=np.float64).reshape(-1, 3)
+    th = np.linalg.norm(r, axis=1)
+    small = th < 1e-12
+    k = r / np.where(small, 1.0, th)[:, None]
+    Kx = np.zeros((len(r), 3, 3))
+    Kx[:, 0, 1], Kx[:, 0, 2], Kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    Kx[:, 1, 0], Kx[:, 2, 0], Kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    s = np.where(small, 0.0, np.sin(th))[:, None, None]
+    c = np.where(small, 0.0, 1 - np.cos(th))[:, None, None]
+    return np.eye(3) + s * Kx + c * (Kx @ Kx)
+
+
+def _rvec(R) -> np.ndarray:
+    import cv2
+
+    return cv2.Rodrigues(np.asarray(R, np.float64))[0].ravel()
+
+
+def _angle_deg(Ra, Rb) -> float:
+    c = (np.trace(np.asarray(Ra).T @ Rb) - 1) / 2
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+# ---------------------------------------------------------------------- intrinsics
+def calibrate_intrinsics(board: Board, views: dict, size, *, k3: bool = False, tangential: bool = True,
+                         max_views: int = 50) -> tuple[np.ndarray, np.ndarray, float, list]:
+    """``cv2.calibrateCamera`` on up to ``max_views`` of ``views`` ({frame: (ids, uv)}),
+    spread evenly over the take.  Returns ``(K (3, 3), dist (4 or 5,), rms px, frames used)``."""
+    import cv2
+
+    frames = sorted(f for f, (ids, _) in views.items() if len(ids) >= 6)
+    if len(frames) < 3:
+        raise CalibrateError(f"only {len(frames)} frames show the board well enough for the lens "
+                             f"calibration (3 or more needed, better 20+ at varied angles)")
+    pick = [frames[int(i)] for i in np.unique(np.linspace(0, len(frames) - 1, min(max_views, len(frames))).round())]
+    obj = [board.object_points[views[f][0]].astype(np.float32) for f in pick]
+    img = [views[f][1].astype(np.float32) for f in pick]
+    flags = (0 if k3 else cv2.CALIB_FIX_K3) | (0 if tangential else cv2.CALIB_ZERO_TANGENT_DIST)
+    rms, K, dist, _, _ = cv2.calibrateCamera(obj, img, tuple(size), None, None, flags=flags)
+    dist = dist.ravel()[: 5 if k3 else 4]
+    return K, dist, float(rms), pick
+
+
+def _board_poses(board: Board, views: dict, K, dist, max_angle_deg: float) -> dict:
+    """{frame: (R board->camera, t, rms px)} by planar PnP (IPPE), oblique views dropped."""
+    import cv2
+
+    out = {}
+    for f, (ids, uv) in views.items():
+        obj = board.object_points[ids]
+        ok, rv, tv = cv2.solvePnP(obj, uv, K, dist, flags=cv2.SOLVEPNP_IPPE)
+        if not ok:
+            continue
+        R = cv2.Rodrigues(rv)[0]
+        t = tv.ravel()
+        pc = R @ board.centre_m + t
+        if pc[2] <= 0 or np.degrees(np.arccos(np.clip(R[:, 2] @ pc / np.linalg.norm(pc), -1, 1))) > max_angle_deg:
+            continue
+        proj = cv2.projectPoints(obj, rv, tv, K, dist)[0].reshape(-1, 2)
+        out[f] = (R, t, float(np.sqrt(np.mean(np.sum((proj - uv) ** 2, axis=1)))))
+    return out
+
+
+# ---------------------------------------------------------------------- camera graph
+def _mean_rotation(Rs) -> np.ndarray:
+    U, _, Vt = np.linalg.svd(np.sum(Rs, axis=0))
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        U[:, -1] *= -1
+        R = U @ Vt
+    return R
+
+
+def _relative_pose(pa: dict, pb: dict, shared) -> tuple[np.ndarray, np.ndarray]:
+    """Camera a -> camera b ``(R, t)`` from the board poses in shared frames (robust mean)."""
+    Rs, ts = [], []
+    for f in shared:
+        Ra, ta, _ = pa[f]
+        Rb, tb, _ = pb[f]
+        R = Rb @ Ra.T
+        Rs.append(R)
+        ts.append(tb - R @ ta)
+    Rs, ts = np.array(Rs), np.array(ts)
+    R0 = _mean_rotation(Rs)
+    for _ in range(2):
+        good = np.array([_angle_deg(R0, R) < 5.0 for R in Rs])
+        if good.sum() >= 1:
+            R0 = _mean_rotation(Rs[good])
+    return R0, np.median(ts[good] if good.any() else ts, axis=0)
+
+
+def _link_cameras(names, poses: list, min_shared: int):
+    """Maximum spanning tree of the camera graph; returns (root, parent order, weights)."""
+    C = len(names)
+    W = np.zeros((C, C), int)
+    for a in range(C):
+        for b in range(a + 1, C):
+            W[a, b] = W[b, a] = len(set(poses[a]) & set(poses[b]))
+    A = np.where(W >= min_shared, W, 0)
+    # components (for the error message)
+    comp = list(range(C))
+
+    def find(i):
+        while comp[i] != i:
+            comp[i] = comp[comp[i]]
+            i = comp[i]
+        return i
+    for a in range(C):
+        for b in range(C):
+            if A[a, b]:
+                comp[find(a)] = find(b)
+    groups: dict = {}
+    for i in range(C):
+        groups.setdefault(find(i), []).append(names[i])
+    if len(groups) > 1:
+        listing = " | ".join("{" + ", ".join(g) + "}" for g in groups.values())
+        raise CalibrateError(f"the cameras cannot all be linked: they form separate groups {listing} "
+                             f"with fewer than {min_shared} frames in which a camera of one group and a "
+                             f"camera of another both see the board; wave the board where cameras of "
+                             f"different groups see it at the same time")
+    root = int(np.argmax(A.sum(axis=1)))
+    order, parent, inside = [root], {root: -1}, {root}
+    while len(inside) < C:
+        best = max(((A[a, b], a, b) for a in inside for b in range(C) if b not in inside), key=lambda x: x[0])
+        _, a, b = best
+        parent[b] = a
+        inside.add(b)
+        order.append(b)
+    return root, order, parent, W
+
+
+# ---------------------------------------------------------------------- bundle adjustment
+def _project(Xc, intr, n_dist):
+    """Camera-frame points (M, 3) -> pixels (M, 2) with per-row intrinsics (M, 4 + n_dist)."""
+    x = Xc[:, 0] / Xc[:, 2]
+    y = Xc[:, 1] / Xc[:, 2]
+    k1, k2, p1, p2 = intr[:, 4], intr[:, 5], intr[:, 6], intr[:, 7]
+    k3 = intr[:, 8] if n_dist == 5 else 0.0
+    r2 = x * x + y * y
+    rad = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    return np.stack([intr[:, 0] * xd + intr[:, 2], intr[:, 1] * yd + intr[:, 3]], axis=1)
+
+
+@dataclass
+class _Problem:
+    obj: np.ndarray        # (M, 3) board points of the observations
+    uv: np.ndarray         # (M, 2)
+    cam: np.ndarray        # (M,) camera index
+    fidx: np.ndarray       # (M,) index into the adjusted frames
+    C: int
+    F: int
+    root: int
+    n_dist: int
+    refine: bool
+    free: tuple = ()       # indices of the refined intrinsics (fx fy cx cy k1 k2 p1 p2 [k3])
+
+    def unpack(self, x, intr0):
+        C, F, nf = self.C, self.F, len(self.free)
+        others = [c for c in range(C) if c != self.root]
+        cams = np.zeros((C, 6))
+        cams[others] = x[: 6 * (C - 1)].reshape(-1, 6)
+        o = 6 * (C - 1)
+        intr = intr0
+        if self.refine:
+            intr = np.array(intr0, dtype=np.float64)
+            intr[:, list(self.free)] = x[o: o + C * nf].reshape(C, nf)
+            o += C * nf
+        frames = x[o: o + 6 * F].reshape(F, 6)
+        return cams, intr, frames
+
+    def residuals(self, x, intr0):
+        cams, intr, frames = self.unpack(x, intr0)
+        Rc, Rf = rodrigues_batch(cams[:, :3]), rodrigues_batch(frames[:, :3])
+        Xw = np.einsum("mij,mj->mi", Rf[self.fidx], self.obj) + frames[self.fidx, 3:]
+        Xc = np.einsum("mij,mj->mi", Rc[self.cam], Xw) + cams[self.cam, 3:]
+        return (_project(Xc, intr[self.cam], self.n_dist) - self.uv).ravel()
+
+    def sparsity(self):
+        from scipy.sparse import coo_matrix
+
+        C, F, ni, M = self.C, self.F, len(self.free), len(self.cam)
+        col_of_cam = -np.ones(C, int)
+        others = [c for c in range(C) if c != self.root]
+        col_of_cam[others] = np.arange(len(others)) * 6
+        o_intr = 6 * (C - 1)
+        o_frames = o_intr + (C * ni if self.refine else 0)
+        rows, cols = [], []
+        base = np.arange(M) * 2
+        for r in (0, 1):
+            rr = base + r
+            has = col_of_cam[self.cam] >= 0
+            for j in range(6):
+                rows.append(rr[has])
+                cols.append(col_of_cam[self.cam[has]] + j)
+                rows.append(rr)
+                cols.append(o_frames + self.fidx * 6 + j)
+            if self.refine:
+                for j in range(ni):
+                    rows.append(rr)
+                    cols.append(o_intr + self.cam * ni + j)
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        n = o_frames + 6 * F
+        return coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(2 * M, n)).tocsr()
+
+
+def bundle_adjust(prob: _Problem, cams0, intr0, frames0, *, max_nfev: int = 60, f_scale: float = 1.0):
+    """Solve ``prob`` from the start values; returns (cams (C, 6), intr (C, 4+n), frames (F, 6),
+    residuals (M, 2) px).  Robust ``soft_l1`` loss of scale ``f_scale`` px on the residuals."""
+    from scipy.optimize import least_squares
+
+    others = [c for c in range(prob.C) if c != prob.root]
+    parts = [cams0[others].ravel()] + ([intr0[:, list(prob.free)].ravel()] if prob.refine else []) + [frames0.ravel()]
+    x0 = np.concatenate(parts)
+    res = least_squares(prob.residuals, x0, args=(intr0,), jac_sparsity=prob.sparsity(), method="trf",
+                        loss="soft_l1", f_scale=f_scale, x_scale="jac", max_nfev=max_nfev, xtol=1e-10,
+                        ftol=1e-10)
+    cams, intr, frames = prob.unpack(res.x, intr0)
+    return cams, np.array(intr), frames, res.fun.reshape(-1, 2)
+
+
+# ---------------------------------------------------------------------- the entry point
+@dataclass
+class CalibrationResult:
+    """What :func:`calibrate` found.  Pixel errors are corner reprojection distances.
+
+    ``per_camera``: name -> {frames_seen, intrinsic_views, intrinsic_rms_px, observations,
+    rejected, median_px, p95_px, rms_px}; ``board_R`` / ``board_t``: board -> world poses
+    (F, 3, 3) / (F, 3) metres of the adjusted ``frames``; ``tree``: (parent, child, shared
+    frames) links of the spanning tree.
+    """
+
+    rig: Rig
+    path: Path | None
+    report_dir: Path | None
+    per_camera: dict
+    rms_px: float
+    median_px: float
+    p95_px: float
+    frames: np.ndarray
+    board_R: np.ndarray
+    board_t: np.ndarray
+    world: str
+    tree: list
+    seconds: float
+    board: Board | None = None
+
+    def to_dict(self) -> dict:
+        return {"cameras": self.per_camera, "rms_px": self.rms_px, "median_px": self.median_px,
+                "p95_px": self.p95_px, "frames_adjusted": int(len(self.frames)), "world": self.world,
+                "tree": [{"parent": a, "child": b, "shared_frames": n} for a, b, n in self.tree],
+                "seconds": self.seconds, "board": self.board.describe() if self.board else None,
+                "calibration": str(self.path) if self.path else None}
+
+    def summary(self) -> str:
+        lines = [f"calibrated {len(self.rig)} cameras from {len(self.frames)} frames seen by two or more "
+                 f"cameras in {self.seconds:.1f} s; reprojection error median {self.median_px:.3f} px, "
+                 f"95th percentile {self.p95_px:.3f} px, RMS {self.rms_px:.3f} px",
+                 f"world frame: {self.world}",
+                 f"{'camera':>10} {'frames':>6} {'f (px)':>9} {'median':>7} {'p95':>7} {'rms':>7} {'dropped':>7}"]
+        for cam in self.rig:
+            s = self.per_camera[cam.name]
+            lines.append(f"{cam.name:>10} {s['frames_seen']:>6} {cam.K[0, 0]:>9.1f} {s['median_px']:>7.3f} "
+                         f"{s['p95_px']:>7.3f} {s['rms_px']:>7.3f} {s['rejected']:>7}")
+        return "\n".join(lines)
+
+
+def _world_transform(board: Board, names, cams_R, cams_t, fr_R, fr_t, frames, *, floor_frame,
+                     origin_corner, world_from_camera, floor_pose=None):
+    """(A, b, description): X_current = A @ X_world + b for the chosen world frame."""
+    if floor_frame is not None:
+        if not 0 <= origin_corner < board.n_corners:
+            raise CalibrateError(f"origin corner {origin_corner} is not on the board (inner corners "
+                                 f"0..{board.n_corners - 1})")
+        if floor_pose is None:
+            raise CalibrateError(f"frame {floor_frame}: no camera sees the board well enough to take "
+                                 f"the floor from it; pick a frame in which the board lies on the floor "
+                                 f"in view of one or more cameras")
+        Rf, tf = floor_pose
+        M = np.diag([1.0, -1.0, -1.0])
+        o = board.object_points[origin_corner]
+        return Rf @ M, Rf @ o + tf, (f"the board on the floor in frame {floor_frame}: origin at inner corner "
+                                     f"{origin_corner}, X along the board's x, Z up, metres")
+    name = world_from_camera if world_from_camera is not None else names[0]
+    if name not in names:
+        raise CalibrateError(f"--world-from-camera: no camera named '{name}'; cameras: {', '.join(names)}")
+    k = names.index(name)
+    return cams_R[k].T, -cams_R[k].T @ cams_t[k], (f"camera '{name}' (its optical centre at the origin, "
+                                                   f"OpenCV axes: x right, y down, z forward)")
+
+
+def calibrate(footage_dir, board: Board, out=None, *, report_dir=None, floor_frame: int | None = None,
+              origin_corner: int = 0, world_from_camera: str | None = None, step: int = 1,
+              refine_intrinsics: bool = True, k3: bool = False, tangential: bool = False,
+              min_corners: int = 6,
+              min_shared: int = 3, max_view_angle_deg: float = 75.0, max_intrinsic_views: int = 30,
+              workers: int = 2, log: Callable[[str], None] | None = None) -> CalibrationResult:
+    """Calibrate the rig filmed in ``footage_dir`` from the ``board`` (stages in the module
+    docstring); write ``out`` (calibration.toml) and ``report_dir`` when given.
+
+    ``floor_frame`` and ``world_from_camera`` choose the world frame (not both); ``step``
+    uses every step-th frame; ``min_shared`` frames link two cameras.
+    """
+    t0 = time.perf_counter()
+    say = log or (lambda s: None)
+    if floor_frame is not None and world_from_camera is not None:
+        raise CalibrateError("choose one world frame: --floor-frame or --world-from-camera, not both")
+    footage = open_footage(footage_dir)
+    if floor_frame is not None and not 0 <= floor_frame < footage.frame_count:
+        raise CalibrateError(f"--floor-frame {floor_frame} is outside the footage (frames 0.."
+                             f"{footage.frame_count - 1})")
+    if floor_frame is not None and floor_frame % max(1, step):
+        raise CalibrateError(f"--floor-frame {floor_frame} is skipped by --step {step}; pick a multiple of the step")
+    names, C = footage.names, len(footage.names)
+    say(f"detecting the board ({board.describe()}) in {footage.frame_count} frames of {C} cameras")
+    det = detect_footage(footage, board, step=step, min_corners=min_corners, workers=workers)
+    _check_detections(det, footage, board, str(footage.path))
+
+    # -- intrinsics and board poses per camera
+    intr0, dists, stats, poses, views_all = [], [], {}, [], []
+    for k, name in enumerate(names):
+        views = det.views(k)
+        views_all.append(views)
+        try:
+            K, dist, rms, used = calibrate_intrinsics(board, views, footage.sources[k].size, k3=k3,
+                                                      tangential=tangential, max_views=max_intrinsic_views)
+        except CalibrateError as exc:
+            raise CalibrateError(f"camera '{name}' ({footage.sources[k].path}): {exc}") from None
+        p = _board_poses(board, views, K, dist, max_view_angle_deg)
+        if not p:
+            raise CalibrateError(f"camera '{name}' ({footage.sources[k].path}) sees the board only edge-on "
+                                 f"(more than {max_view_angle_deg:g} degrees from face-on)")
+        poses.append(p)
+        intr0.append(np.concatenate([[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], dist]))
+        stats[name] = {"frames_seen": len(views), "intrinsic_views": len(used), "intrinsic_rms_px": rms}
+        say(f"  {name}: board in {len(views)} frames, lens from {len(used)}: f = {K[0, 0]:.1f} px, "
+            f"RMS {rms:.3f} px")
+    intr0 = np.array(intr0)
+    n_dist = intr0.shape[1] - 4
+    free = tuple(i for i in range(4 + n_dist) if tangential or i not in (6, 7))
+
+    # -- initial extrinsics along the spanning tree (root camera frame)
+    root, order, parent, W = _link_cameras(names, poses, min_shared)
+    Rc, tc = np.zeros((C, 3, 3)), np.zeros((C, 3))
+    Rc[root] = np.eye(3)
+    tree = []
+    for b in order[1:]:
+        a = parent[b]
+        shared = sorted(set(poses[a]) & set(poses[b]))
+        R_ab, t_ab = _relative_pose(poses[a], poses[b], shared)
+        Rc[b], tc[b] = R_ab @ Rc[a], R_ab @ tc[a] + t_ab
+        tree.append((names[a], names[b], len(shared)))
+
+    # -- observations of frames seen by two or more cameras
+    count = {}
+    for p in poses:
+        for f in p:
+            count[f] = count.get(f, 0) + 1
+    frames = np.array(sorted(f for f, n in count.items() if n >= 2), int)
+    fpos = {int(f): i for i, f in enumerate(frames)}
+    frames0 = np.zeros((len(frames), 6))
+    for i, f in enumerate(frames):
+        k = min((k for k in range(C) if f in poses[k]), key=lambda k: poses[k][f][2])
+        R_cb, t_cb, _ = poses[k][f]
+        frames0[i, :3] = _rvec(Rc[k].T @ R_cb)
+        frames0[i, 3:] = Rc[k].T @ (t_cb - tc[k])
+    obj, uv, cam, fidx = [], [], [], []
+    for k in range(C):
+        for f in poses[k]:
+            if f in fpos:
+                ids, p = views_all[k][f]
+                obj.append(board.object_points[ids])
+                uv.append(p)
+                cam.append(np.full(len(ids), k))
+                fidx.append(np.full(len(ids), fpos[f]))
+    obj, uv, cam, fidx = (np.concatenate(a) for a in (obj, uv, cam, fidx))
+    cams0 = np.concatenate([np.array([_rvec(R) for R in Rc]), tc], axis=1)
+    say(f"bundle adjustment: {C} cameras, {len(frames)} frames, {len(cam)} corner observations")
+
+    # -- bundle adjustment: poses first, then with the lenses, then without outliers
+    prob = _Problem(obj, uv, cam, fidx, C, len(frames), root, n_dist, False)
+    cams_x, _, frames_x, r0 = bundle_adjust(prob, cams0, intr0, frames0, max_nfev=30)
+    # the loss scale follows the corners' accuracy: twice the median residual, 0.25-1 px
+    f_scale = float(np.clip(2.0 * np.median(np.linalg.norm(r0, axis=1)), 0.25, 1.0))
+    intr = intr0
+    keep = np.ones(len(cam), bool)
+    for rnd in range(2):
+        prob = _Problem(obj[keep], uv[keep], cam[keep], fidx[keep], C, len(frames), root, n_dist,
+                        refine_intrinsics, free)
+        cams_x, intr, frames_x, _ = bundle_adjust(prob, cams_x, intr, frames_x, max_nfev=40, f_scale=f_scale)
+        full = _Problem(obj, uv, cam, fidx, C, len(frames), root, n_dist, False)
+        err = np.linalg.norm(full.residuals(np.concatenate([np.delete(cams_x, root, 0).ravel(),
+                                                            frames_x.ravel()]), intr).reshape(-1, 2), axis=1)
+        new_keep = err <= max(3.0, 4.0 * float(np.median(err)))
+        if rnd == 1 or np.array_equal(new_keep, keep):
+            break
+        keep = new_keep
+    keep = err <= max(3.0, 4.0 * float(np.median(err)))
+
+    # -- world frame
+    Rc, tc = rodrigues_batch(cams_x[:, :3]), cams_x[:, 3:].copy()
+    Rf, tf = rodrigues_batch(frames_x[:, :3]), frames_x[:, 3:].copy()
+    floor_pose = None
+    if floor_frame is not None:
+        if floor_frame in fpos:
+            floor_pose = (Rf[fpos[floor_frame]], tf[fpos[floor_frame]])
+        else:  # one camera only: its PnP, whatever the angle
+            seen = [k for k in range(C) if floor_frame in views_all[k]]
+            if seen:
+                k = max(seen, key=lambda k: len(views_all[k][floor_frame][0]))
+                Kk = np.array([[intr[k, 0], 0, intr[k, 2]], [0, intr[k, 1], intr[k, 3]], [0, 0, 1]])
+                p = _board_poses(board, {floor_frame: views_all[k][floor_frame]}, Kk, intr[k, 4:], 89.9)
+                if p:
+                    R_cb, t_cb, _ = p[floor_frame]
+                    floor_pose = (Rc[k].T @ R_cb, Rc[k].T @ (t_cb - tc[k]))
+    A, bvec, world = _world_transform(board, names, Rc, tc, Rf, tf, frames, floor_frame=floor_frame,
+                                      origin_corner=origin_corner, world_from_camera=world_from_camera,
+                                      floor_pose=floor_pose)
+    cameras = []
+    for k, name in enumerate(names):
+        K = np.array([[intr[k, 0], 0.0, intr[k, 2]], [0.0, intr[k, 1], intr[k, 3]], [0.0, 0.0, 1.0]])
+        cameras.append(Camera(name=name, size=footage.sources[k].size, K=K, dist=intr[k, 4:],
+                              R=Rc[k] @ A, t=Rc[k] @ bvec + tc[k]))
+    rig = Rig(tuple(cameras))
+    board_R = np.einsum("ji,fjk->fik", A, Rf)
+    board_t = (tf - bvec) @ A
+
+    # -- statistics
+    for k, name in enumerate(names):
+        e = err[(cam == k) & keep]
+        stats[name].update({"observations": int(e.size), "rejected": int(((cam == k) & ~keep).sum()),
+                            "median_px": float(np.median(e)) if e.size else float("nan"),
+                            "p95_px": float(np.percentile(e, 95)) if e.size else float("nan"),
+                            "rms_px": float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan")})
+    e = err[keep]
+    result = CalibrationResult(rig, None, None, stats, float(np.sqrt(np.mean(e ** 2))), float(np.median(e)),
+                               float(np.percentile(e, 95)), frames, board_R, board_t, world, tree,
+                               time.perf_counter() - t0, board)
+    if out is not None:
+        result.path = write_toml(rig, out)
+    if report_dir is not None:
+        from .report import write_report
+
+        result.report_dir = write_report(result, footage, det, report_dir)
+    result.seconds = time.perf_counter() - t0
+    return result

@@ -1,0 +1,211 @@
+"""mocap calibrate: board files, printable boards, detection, bundle adjustment, errors.
+
+The footage is rendered on the fly (core.calibrate.board): a ChArUco board waved through a known
+4-camera ring, 648x484, small enough to run in a few seconds.
+"""
+from __future__ import annotations
+
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from mocap.cli import main
+from mocap.core.calibrate.board import (Board, board_image, make_board_footage, read_board, save_board,
+                                        waved_board_poses, write_board)
+from mocap.core.calibrate.calibrate_rig import (CHARUCO_OFFSET_PX, _link_cameras, _Problem, bundle_adjust,
+                                                calibrate, open_footage, rodrigues_batch)
+from mocap.core.io.calibration import read_toml
+from mocap.core.errors import CalibrateError
+from mocap.core.model.synthetic import ring_rig
+
+BOARD = Board()  # 5x7 squares of 140 mm, DICT_4X4_50
+N_FRAMES = 48
+
+
+def _angle(Ra, Rb):
+    return np.degrees(np.arccos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1, 1)))
+
+
+@pytest.fixture(scope="module")
+def footage(tmp_path_factory):
+    d = tmp_path_factory.mktemp("board_take")
+    return make_board_footage(d, BOARD, ring_rig(6, seed=1), N_FRAMES, seed=2)
+
+
+@pytest.fixture(scope="module")
+def result(footage, tmp_path_factory):
+    out = tmp_path_factory.mktemp("calib")
+    return calibrate(footage["dir"], BOARD, out / "calibration.toml", report_dir=out / "report", floor_frame=0)
+
+
+# ---------------------------------------------------------------------- board files
+def test_board_toml_round_trip(tmp_path):
+    b = Board(squares_x=6, squares_y=9, square_m=0.05, marker_m=0.037, dictionary="DICT_5X5_100")
+    assert read_board(write_board(b, tmp_path / "b.toml")) == b
+    c = Board(type="checkerboard", squares_x=8, squares_y=6, square_m=0.03, marker_m=0.0)
+    assert read_board(write_board(c, tmp_path / "c.toml")) == c
+
+
+@pytest.mark.parametrize("text, words", [
+    ('type = "charuco"\nsquares_x = 5\nsquares_y = 7\nsquare_m = 0.1\nmarker_m = 0.2\n', "marker_m"),
+    ('squares_x = 5\nsquares_y = 7\nsquare_m = 0.1\nmarker_m = 0.07\ndictionary = "DICT_9X9"\n', "DICT_9X9"),
+    ('squares_x = 5\nsquares_y = 7\nsquare_m = 0.1\nmarker_m = 0.07\ncolour = 1\n', "unknown key"),
+    ('squares_x = 5\nsquare_m = 0.1\nmarker_m = 0.07\n', "missing key"),
+    ('squares_x = 12\nsquares_y = 12\nsquare_m = 0.1\nmarker_m = 0.07\n', "needs 72 markers"),
+])
+def test_bad_board_files_name_the_file_and_key(tmp_path, text, words):
+    p = tmp_path / "board.toml"
+    p.write_text(text)
+    with pytest.raises(CalibrateError) as exc:
+        read_board(p)
+    assert str(p) in str(exc.value) and words in str(exc.value)
+
+
+def test_printable_board_has_its_dpi_and_square_size(tmp_path):
+    from PIL import Image
+
+    res = save_board(Board(square_m=0.04, marker_m=0.03), tmp_path / "board.png", dpi=150)
+    img = Image.open(res["png"])
+    assert img.info["dpi"][0] == pytest.approx(150, abs=0.05)  # PNG keeps whole pixels per metre
+    assert res["pdf"].is_file() and res["pdf"].read_bytes()[:4] == b"%PDF"
+    assert abs(res["square_mm_printed"] - 40.0) < 25.4 / 150  # within one pixel
+    assert img.size == res["pixels"]
+
+
+def test_charuco_corners_are_shifted_to_the_pixel_centre_convention():
+    """OpenCV 4.11's ChArUco corners lie +0.5 px off: measured on a board image whose
+    square edges fall exactly on pixel boundaries."""
+    img, margin = board_image(BOARD, 40)
+    cc, ci, _, _ = cv2.aruco.CharucoDetector(BOARD.cv_board()).detectBoard(img)
+    expected = margin + BOARD.object_points[ci.ravel(), :2] * 40 / BOARD.square_m - 0.5
+    assert np.abs(cc.reshape(-1, 2) - CHARUCO_OFFSET_PX - expected).max() < 0.05
+
+
+# ---------------------------------------------------------------------- the solver
+def test_rodrigues_batch_matches_opencv():
+    r = np.random.default_rng(0).normal(size=(20, 3)) * 1.5
+    r[0] = 0
+    want = np.array([cv2.Rodrigues(v)[0] for v in r])
+    assert np.abs(rodrigues_batch(r) - want).max() < 1e-12
+
+
+def test_bundle_adjustment_recovers_a_rig_from_noisy_corners():
+    """Exact projections + 0.3 px noise, a perturbed start: poses back to the truth."""
+    rng = np.random.default_rng(1)
+    rig = ring_rig(4, seed=3, distortion=False)
+    Rs, ts = waved_board_poses(BOARD, 40, seed=4, floor_first=False)
+    root = 0
+    Rw, tw = rig[root].R, rig[root].t  # world = camera 0
+    obj, uv, cam, fidx = [], [], [], []
+    for k, c in enumerate(rig):
+        for f in range(40):
+            X = BOARD.object_points @ Rs[f].T + ts[f]
+            z = c.depth(X)
+            normal_to_cam = (c.R @ Rs[f][:, 2]) @ (c.R @ X.mean(0) + c.t)
+            if normal_to_cam <= 0 or (z <= 0).any():
+                continue
+            p = c.project(X) + rng.normal(0, 0.3, (len(X), 2))
+            obj.append(BOARD.object_points), uv.append(p)
+            cam.append(np.full(len(X), k)), fidx.append(np.full(len(X), f))
+    obj, uv, cam, fidx = (np.concatenate(a) for a in (obj, uv, cam, fidx))
+    intr = np.array([[c.K[0, 0], c.K[1, 1], c.K[0, 2], c.K[1, 2], 0, 0, 0, 0] for c in rig])
+    cams_true = np.array([np.r_[cv2.Rodrigues(c.R @ Rw.T)[0].ravel(), c.t - c.R @ Rw.T @ tw] for c in rig])
+    fr_true = np.array([np.r_[cv2.Rodrigues(Rw @ R)[0].ravel(), Rw @ t + tw] for R, t in zip(Rs, ts)])
+    prob = _Problem(obj, uv, cam, fidx, 4, 40, root, 4, False)
+    cams0 = cams_true + rng.normal(0, 1, (4, 6)) * [0.02, 0.02, 0.02, 0.05, 0.05, 0.05]
+    cams0[root] = 0
+    cams, _, frames, res = bundle_adjust(prob, cams0, intr, fr_true + rng.normal(0, 0.01, fr_true.shape))
+    assert np.sqrt(np.mean(np.sum(res ** 2, axis=1))) < 0.45
+    assert np.abs(cams[:, 3:] - cams_true[:, 3:]).max() < 0.005  # metres
+
+
+def test_separate_camera_groups_are_named():
+    pose = (np.eye(3), np.zeros(3), 0.1)
+    poses = [{0: pose, 1: pose, 2: pose}, {0: pose, 1: pose, 2: pose}, {7: pose, 8: pose, 9: pose},
+             {7: pose, 8: pose, 9: pose}]
+    with pytest.raises(CalibrateError, match=r"\{a, b\} \| \{c, d\}"):
+        _link_cameras(["a", "b", "c", "d"], poses, 3)
+
+
+# ---------------------------------------------------------------------- end to end
+def test_calibrate_recovers_the_rendered_rig(result, footage):
+    truth = footage["rig"]
+    assert result.rms_px < 0.6 and result.median_px < 0.3
+    for cam, gt in zip(result.rig, truth):
+        assert abs(cam.K[0, 0] / gt.K[0, 0] - 1) < 0.02, cam.name
+        assert np.linalg.norm(cam.center - gt.center) < 0.15, cam.name  # world via one floor frame
+        assert _angle(cam.R, gt.R) < 2.0, cam.name
+    # the rig's shape, whatever the world frame: distances between camera centres
+    d = np.linalg.norm(result.rig.centers[:, None] - result.rig.centers[None], axis=2)
+    d0 = np.linalg.norm(truth.centers[:, None] - truth.centers[None], axis=2)
+    assert np.abs(d - d0).max() < 0.05  # 48 frames only: the benchmark measures precision
+
+
+def test_calibrate_writes_toml_and_report(result):
+    back = read_toml(result.path)
+    assert back.names == result.rig.names
+    assert np.allclose(back[0].K, result.rig[0].K) and np.allclose(back[1].t, result.rig[1].t)
+    rep = result.report_dir
+    assert (rep / "summary.json").is_file() and (rep / "summary.txt").is_file()
+    assert cv2.imread(str(rep / "rig.png")) is not None
+    assert list((rep / "detections").glob("*.png"))
+    import json
+
+    s = json.loads((rep / "summary.json").read_text())
+    assert set(s["cameras"]) == set(result.rig.names)
+    assert all({"median_px", "p95_px", "rms_px"} <= set(v) for v in s["cameras"].values())
+
+
+def test_world_from_camera(footage, tmp_path):
+    res = calibrate(footage["dir"], BOARD, None, world_from_camera="cam03", refine_intrinsics=False)
+    cam = res.rig["cam03"]
+    assert np.allclose(cam.R, np.eye(3), atol=1e-9) and np.allclose(cam.t, 0, atol=1e-9)
+
+
+# ---------------------------------------------------------------------- errors
+def _copy(footage, tmp_path):
+    d = tmp_path / "take"
+    shutil.copytree(footage["dir"] / "images", d / "images")
+    return d
+
+
+def test_unsynchronised_footage(footage, tmp_path):
+    d = _copy(footage, tmp_path)
+    (d / "images" / "cam02" / f"{N_FRAMES - 1:06d}.png").unlink()
+    with pytest.raises(CalibrateError, match=rf"not synchronised.*cam02: {N_FRAMES - 1}"):
+        open_footage(d)
+
+
+def test_camera_that_never_sees_the_board(tmp_path):
+    f = make_board_footage(tmp_path / "t", BOARD, ring_rig(3, seed=1), 6, seed=2, drop_camera="cam02")
+    with pytest.raises(CalibrateError, match=r"camera 'cam02' \(.*cam02\) never sees the board"):
+        calibrate(f["dir"], BOARD, None)
+
+
+def test_board_file_that_does_not_match_the_print(footage, tmp_path):
+    d = _copy(footage, tmp_path)
+    for p in sorted((d / "images").glob("*/*.png"))[N_FRAMES // 4 * 0 + 8:]:
+        if int(p.stem) >= 8:
+            p.unlink()  # keep 8 frames: quick
+    wrong_dict = Board(dictionary="DICT_5X5_50")
+    with pytest.raises(CalibrateError, match=r"no marker of DICT_5X5_50.*DICT_4X4_50"):
+        calibrate(d, wrong_dict, None)
+    small = Board(squares_x=3, squares_y=3, square_m=0.14, marker_m=0.105)  # ids 0..3
+    with pytest.raises(CalibrateError, match="does not match the printed board"):
+        calibrate(d, small, None)
+
+
+def test_cli_calibrate_and_its_errors(footage, tmp_path, capsys):
+    board = write_board(BOARD, tmp_path / "board.toml")
+    out = tmp_path / "calibration.toml"
+    rc = main(["calibrate", str(footage["dir"]), "--board", str(board), "--out", str(out), "--fixed-intrinsics",
+               "--world-from-camera", "cam01", "--quiet"])
+    assert rc == 0 and out.is_file() and (tmp_path / "calibration_report" / "rig.png").is_file()
+    assert "reprojection error median" in capsys.readouterr().out
+    rc = main(["calibrate", str(footage["dir"]), "--board", str(tmp_path / "nope.toml"), "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.startswith("mocap: error: ") and "nope.toml" in err and "\n" not in err
+    rc = main(["calibrate", "--make-board", str(board), "--out", str(tmp_path / "b.png"), "--dpi", "72"])
+    assert rc == 0 and (tmp_path / "b.png").is_file() and (tmp_path / "b.pdf").is_file()
