@@ -141,14 +141,6 @@ class AcquisitionConfig:
     #: bend elbows lie 1-4 cm too far down the arm: the chain starts below the shoulder,
     #: where the arm leaves the trunk); 0: always used as joints
     axes_elbows_min: int = 4
-    #: key-frame hips this fraction of the stature (estimated from the limbs) up the
-    #: thigh's chain past where it leaves the trunk (the crotch), instead of the bottom-up
-    #: skeleton's (a depth of 0.8 thigh radii, too deep on heavy builds); 0 (the
-    #: default): bottom-up's.  0.03 fits the benchmark's four subjects' hips (their
-    #: chains start 0.030 x stature below the true hips); with it the heaviest subject's
-    #: thigh came out +2.8 mm instead of +17.6, its stature -1.0 mm instead of +7.8, but
-    #: the depth radius of its left shank 10.2 % short (9.0 %): off until that is understood
-    hip_depth_stature: float = 0.0
     #: weight an "axes" elbow (where the two segments' axes meet) by sin^2 of the arm's
     #: bend in the skeleton-model fit (its error along the arm grows as cot(bend))
     elbow_bend_weights: bool = True
@@ -184,7 +176,7 @@ class AcquisitionConfig:
         if self.tolerance_m < 0:
             raise ConfigError(f"[acquisition] tolerance_m must be >= 0, got {self.tolerance_m}")
         for name in ("joint_zone", "voxel_joint_max_move_m", "robust_voxels", "aspect_weight",
-                     "taper_weight", "hip_depth_stature", "profile_step_m"):
+                     "taper_weight", "profile_step_m"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"[acquisition] {name} must be >= 0, got {getattr(self, name)}")
         bad = [b for b in self.profile_bones if b not in _PROFILE_CHILD]

@@ -372,43 +372,6 @@ def elbow_weights(J: np.ndarray, results: Sequence) -> np.ndarray:
     return w
 
 
-def hips_from_stature(J: np.ndarray, results: Sequence, depth_m: float) -> np.ndarray:
-    """Key-frame hips ``depth_m`` metres up the thigh's chain past where it starts.
-
-    A leg's chain starts where the thigh leaves the trunk's voxels, at the crotch; the
-    hip joint centre lies a height above it that scales with the body's size, not with
-    the thigh's girth.  The bottom-up skeleton puts it :data:`mocap.core.bottomup.skeleton.JOINT_DEPTH`
-    thigh radii up the extrapolated curve, which puts heavy builds' hips too deep: on
-    the benchmark's four subjects (1.58-1.92 m, build 0.9-1.25) the chains started
-    47-59 mm below the true hips, 0.030 x stature each (+-0.001), while the radius rule's
-    hips lay from 4 mm too low (thin) to 11 mm too high (heavy), and the fitted thighs
-    took that error.  The pelvis is the hips' midpoint again (paper Section 3).
-
-    Parameters
-    ----------
-    J : (K, 15, 3) key-frame joints, metres (a copy is returned)
-    results : the K key frames' bottom-up results (their registered leg chains and
-        skeleton curves)
-    depth_m : float
-        Metres (``hip_depth_stature`` x the stature estimate).
-    """
-    from ..bottomup.skeleton import proximal_joint
-
-    J = np.array(J)
-    for k, r in enumerate(results):
-        reg = getattr(r, "registration", None)
-        curves = getattr(getattr(r, "skeleton", None), "curves", None) or {}
-        if reg is None or not getattr(reg, "ok", False):
-            continue
-        for side in ("r_", "l_"):
-            ch, curve = reg.chain_of.get(side + "leg"), curves.get(side + "leg")
-            if ch is None or curve is None or len(curve) < 3:
-                continue
-            J[k, _J[side + "hip"]] = proximal_joint(ch, curve, depth_m)
-        J[k, _J["pelvis"]] = 0.5 * (J[k, _J["r_hip"]] + J[k, _J["l_hip"]])
-    return J
-
-
 def direction_only_elbows(results: Sequence, min_axes: int) -> np.ndarray:
     """(K, 15) bool: key-frame elbows placed by a pinch or a bend of the arm's chain,
     where at least ``min_axes`` key-frame elbows (both arms together) were placed where

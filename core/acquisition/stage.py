@@ -91,7 +91,7 @@ from .key_frames import select_key_frames
 from .pose_fit import _J
 from .result import Acquisition
 from .skeleton_fit import (direction_only_ankles, direction_only_elbows, elbow_weights, floored_ankles,
-                           hips_from_stature, fit_skeleton_model, stature_from_limbs)
+                           fit_skeleton_model, stature_from_limbs)
 from .voxel_fit import fit_voxel_model
 
 __all__ = ['acquire', 'acquire_prepared', 'progress_total', 'fallback_acquisition', 'stature_from_hull_heights']
@@ -192,8 +192,6 @@ def _acquire(results, config, progress, frame_numbers, views=None) -> Acquisitio
     dir_only = direction_only_elbows(kres, config.axes_elbows_min)
     kept = np.where(dir_only[..., None], J, np.nan)
     J[dir_only] = np.nan            # lengths (the stature estimates) without them
-    if config.hip_depth_stature > 0:
-        J = hips_from_stature(J, kres, config.hip_depth_stature * stature_from_limbs(J))
     foot_h = None
     if config.floor_ankles:
         # the soles lie as far below the ankles as the ankles were put above the floor

@@ -8,7 +8,7 @@ import pytest
 
 from mocap.core.acquisition.config import AcquisitionConfig
 from mocap.core.acquisition.skeleton_fit import (direction_only_ankles, direction_only_elbows, elbow_weights,
-                                                 floored_ankles, hips_from_stature, fit_skeleton_model,
+                                                 floored_ankles, fit_skeleton_model,
                                                  stature_from_limbs)
 from mocap.core.model.body_model import JOINTS
 from mocap.core.model.anthropometry import default_model
@@ -141,43 +141,6 @@ def test_axes_elbows_are_weighted_by_the_arms_bend():
     mask = np.ones(len(JOINTS), dtype=bool)
     mask[J_["r_elbow"]] = False
     assert np.all(w[:, mask] == 1.0)
-
-
-def test_hips_from_the_stature_do_not_depend_on_the_build():
-    """The thigh's chain starts at the crotch, a height below the hip joint that scales
-    with the body's size: hips placed 0.03 x stature up the chain are off by about the
-    same along the thigh for a thin and a heavy build, where the bottom-up depth of 0.8
-    thigh radii puts the thin build's hips ~2 cm too low and the heavy build's too high."""
-    from mocap.core.bottomup.chains import find_chains, register
-    from mocap.core.bottomup.eigenspace import laplacian_eigenmap, voxel_graph
-    from mocap.core.bottomup.skeleton import skeleton_from_registration
-
-    J_ = {n: i for i, n in enumerate(JOINTS)}
-    bias_bu, bias_new = [], []
-    for stature, build in ((1.6, 0.85), (1.92, 1.25)):
-        body = default_model(stature, build)
-        eb, en = [], []
-        for pose in key_poses(body, 2, seed=5, voxel_size=0.02):
-            vox, _ = voxelize_body(body, pose, 0.02)
-            g = voxel_graph(vox, max_gap_m=0.15, min_component=4)
-            emap = laplacian_eigenmap(g, dims=6)
-            reg = register(find_chains(emap), emap)
-            assert reg.ok, reg.reason
-            sk = skeleton_from_registration(reg, g.voxels.centres, 0.02)
-            r = SimpleNamespace(registration=reg, skeleton=sk)
-            Jn = hips_from_stature(sk.joints[None], [r], 0.03 * stature)[0]
-            T = body.joints(pose)
-            for side in ("r_", "l_"):
-                hip, knee = T[J_[side + "hip"]], T[J_[side + "knee"]]
-                u = (knee - hip) / np.linalg.norm(knee - hip)
-                eb.append(float((sk.joints[J_[side + "hip"]] - hip) @ u))
-                en.append(float((Jn[J_[side + "hip"]] - hip) @ u))
-            assert np.allclose(Jn[J_["pelvis"]], 0.5 * (Jn[J_["r_hip"]] + Jn[J_["l_hip"]]))
-        bias_bu.append(np.mean(eb))
-        bias_new.append(np.mean(en))
-    assert abs(bias_bu[0] - bias_bu[1]) > 0.015
-    assert abs(bias_new[0] - bias_new[1]) < 0.01
-    assert max(abs(b) for b in bias_new) < 0.012
 
 
 def test_raised_feet_ankles_give_only_the_shanks_direction(model):
