@@ -14,28 +14,35 @@ where R are rest rotations, P posed ones, and C_t is the smallest rotation that 
 the target bone's rest direction (its Y axis, head -> tail) onto the source bone's rest
 direction.  So rest poses may differ (T-pose source, A-pose target), bone rolls may
 differ (a roll only renames the bone's X/Z axes; ``W_t R_t^T = D_s C_t`` does not depend
-on it) and the posed target bone points where the posed source bone points.  Target
-bones not in the map keep their rest orientation relative to their parent (extra spine
-bones, twist bones, fingers).  The root pair's target head moves by the source root
+on it) and the posed target bone points where the posed source bone points.  The root
+pair is the exception: ``C_t = I`` (its world rotation changes as the source root's
+does), because both rigs stand upright in their rests and a root's direction is often
+not the trunk's (Rigify's ``torso`` control points backwards, a pelvis may lean).
+Target bones not in the map keep their rest orientation relative to their parent (extra
+spine bones, twist bones, fingers).  The root pair's target head moves by the source root
 head's displacement from rest times ``scale`` (the target's leg length over the
 source's, :func:`leg_length`); every other bone's head follows its parent.
 
 Bone maps: TOML files with a ``[bones]`` table, mocap bone name (``core.blender_convert
-.BONE_NAMES`` values: ``spine``, ``upper_arm.L`` ...) = target bone name.  Shipped:
-:data:`BUILTIN_MAPS` in ``core/retarget_maps/``.
+.BONE_NAMES`` values: ``spine``, ``upper_arm.L`` ...) = target bone name, and an optional
+``[properties]`` table of custom properties set on target pose bones before retargeting
+(``"upper_arm_parent.L" = { IK_FK = 1.0 }``: a Rigify limb switched to FK).  Shipped:
+:data:`BUILTIN_MAPS` in ``core/retarget_maps/``; :func:`save_map` writes one.
 """
 from __future__ import annotations
 
+import json
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .errors import MocapError
 
-__all__ = ["BUILTIN_MAPS", "MAPS_DIR", "RetargetError", "BoneMap", "load_map", "retarget_matrices",
-           "basis_matrices", "leg_length", "matrices_to_loc_quat"]
+__all__ = ["BUILTIN_MAPS", "MAPS_DIR", "RetargetError", "BoneMap", "load_map", "save_map", "map_to_toml",
+           "check_map", "guess_map", "map_from_dict", "retarget_matrices", "basis_matrices", "leg_length",
+           "matrices_to_loc_quat"]
 
 MAPS_DIR = Path(__file__).resolve().parent / "retarget_maps"
 BUILTIN_MAPS = ("mixamo", "unreal", "rigify", "rigify_metarig", "rigify_def")
@@ -49,10 +56,12 @@ class RetargetError(MocapError):
 
 @dataclass(frozen=True)
 class BoneMap:
-    """Source (mocap) bone name -> target bone name; ``name`` says where it came from."""
+    """Source (mocap) bone name -> target bone name; ``name`` says where it came from;
+    ``properties``: target pose bone -> {custom property: value} to set first."""
 
     bones: dict
     name: str = ""
+    properties: dict = field(default_factory=dict)
 
     @property
     def root(self) -> str:
@@ -71,17 +80,113 @@ def load_map(name_or_path) -> BoneMap:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise RetargetError(f"bone map {p}: cannot read it ({exc})") from None
+    return map_from_dict(data, str(p), str(name_or_path))
+
+
+def map_from_dict(data: dict, where: str, name: str) -> BoneMap:
+    """A BoneMap from a map file's parsed TOML ``data`` (validated; ``where`` names it in errors)."""
     bones = data.get("bones")
-    unknown = sorted(set(data) - {"bones"})
+    unknown = sorted(set(data) - {"bones", "properties"})
     if unknown:
-        raise RetargetError(f"bone map {p}: unknown table(s) {unknown}; a map has one table, [bones]")
-    if not isinstance(bones, dict) or not bones or not all(isinstance(v, str) for v in bones.values()):
-        raise RetargetError(f"bone map {p}: needs a [bones] table of mocap bone = \"target bone\" strings")
+        raise RetargetError(f"bone map {where}: unknown table(s) {unknown}; a map has [bones] and "
+                            "optionally [properties]")
+    if not isinstance(bones, dict) or not bones or not all(isinstance(v, str) and v for v in bones.values()):
+        raise RetargetError(f"bone map {where}: needs a [bones] table of mocap bone = \"target bone\" strings")
     if ROOT_BONE not in bones:
-        raise RetargetError(f"bone map {p}: the root '{ROOT_BONE}' (the trunk) must be mapped")
+        raise RetargetError(f"bone map {where}: the root '{ROOT_BONE}' (the trunk) must be mapped")
     if len(set(bones.values())) != len(bones):
-        raise RetargetError(f"bone map {p}: a target bone is named twice")
-    return BoneMap(dict(bones), str(name_or_path))
+        dup = sorted({v for v in bones.values() if list(bones.values()).count(v) > 1})
+        raise RetargetError(f"bone map {where}: target bone(s) {dup} named twice")
+    props = data.get("properties", {})
+    ok = isinstance(props, dict) and all(
+        isinstance(v, dict) and all(isinstance(x, (bool, int, float, str)) for x in v.values())
+        for v in props.values())
+    if not ok:
+        raise RetargetError(f"bone map {where}: [properties] must hold \"pose bone\" = {{ property = value }} "
+                            "tables (numbers, booleans or strings)")
+    return BoneMap(dict(bones), name, {k: dict(v) for k, v in props.items()})
+
+
+def map_to_toml(bmap: BoneMap, comment: str = "") -> str:
+    """The TOML text of ``bmap`` (what :func:`load_map` reads back)."""
+    q = json.dumps                   # a JSON string is a TOML basic string
+    lines = [f"# {ln}" for ln in (comment or f"Bone map {bmap.name}").splitlines()]
+    lines += ["# [bones]: mocap bone = target bone ('spine', the trunk, carries the root translation).",
+              "", "[bones]"]
+    lines += [f"{q(s)} = {q(t)}" for s, t in bmap.bones.items()]
+    if bmap.properties:
+        lines += ["", "[properties]"]
+        for b, kv in bmap.properties.items():
+            vals = ", ".join(f"{q(k)} = {_toml_value(v)}" for k, v in kv.items())
+            lines.append(f"{q(b)} = {{ {vals} }}")
+    return "\n".join(lines) + "\n"
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    return repr(float(v)) if isinstance(v, float) else str(int(v))
+
+
+def save_map(bmap: BoneMap, path, comment: str = "") -> Path:
+    """Write ``bmap`` as a TOML bone map to ``path`` (checked by reading it back)."""
+    from .joints_io import atomic_write_text
+
+    p = Path(path)
+    if p.suffix.lower() != ".toml":
+        raise RetargetError(f"bone map file {p}: name it .toml")
+    map_from_dict(tomllib.loads(map_to_toml(bmap, comment)), str(p), bmap.name)      # valid before writing
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(p, map_to_toml(bmap, comment))
+    except OSError as exc:
+        raise RetargetError(f"cannot write the bone map {p}: {exc.strerror or exc}") from None
+    return p
+
+
+def check_map(bmap: BoneMap, target_names, target: str = "the target", *, source_names=None,
+              allow_missing: bool = False) -> list:
+    """The (mocap bone, target bone) pairs of ``bmap`` that both rigs have.
+
+    Raises :class:`RetargetError` naming every target bone the map names that
+    ``target_names`` lacks (unless ``allow_missing``; the root must exist anyway), and
+    every mocap bone that ``source_names`` lacks."""
+    have = set(target_names)
+    missing = [t for t in bmap.bones.values() if t not in have]
+    if source_names is not None:
+        bad = [s for s in bmap.bones if s not in set(source_names)]
+        if bad:
+            raise RetargetError(f"bone map {bmap.name}: {', '.join(bad)} are not bones of the mocap armature "
+                                "(its bones: spine, neck, head, upper_arm.L ...)")
+    root_missing = bmap.bones[ROOT_BONE] in missing
+    if missing and (root_missing or not allow_missing):
+        shown = ", ".join(f"'{t}'" for t in missing[:8]) + (f" and {len(missing) - 8} more" if len(missing) > 8 else "")
+        lead = (f"{target} lacks the map's root bone '{bmap.bones[ROOT_BONE]}'" if root_missing
+                else f"{target} lacks {len(missing)} bone(s) that the map '{bmap.name}' names")
+        raise RetargetError(f"{lead} (missing: {shown}); choose another map ({', '.join(BUILTIN_MAPS)}), "
+                            "or edit the map's [bones] lines to the armature's names (or remove them) "
+                            "and save it as your own .toml")
+    return [(s, t) for s, t in bmap.bones.items() if t in have]
+
+
+def guess_map(target_names, target: str = "the target") -> BoneMap:
+    """The first shipped map (:data:`BUILTIN_MAPS` order: a generated Rigify rig gets its
+    FK controls, not its DEF bones) whose bones ``target_names`` all has."""
+    have = set(target_names)
+    lacks = {}
+    for name in BUILTIN_MAPS:
+        m = load_map(name)
+        miss = [t for t in m.bones.values() if t not in have]
+        if not miss:
+            return m
+        lacks[name] = miss
+    best = min(lacks, key=lambda k: len(lacks[k]))
+    raise RetargetError(f"no shipped bone map fits {target}: the closest, '{best}', lacks "
+                        f"{', '.join(repr(t) for t in lacks[best][:6])}"
+                        + (f" and {len(lacks[best]) - 6} more" if len(lacks[best]) > 6 else "")
+                        + "; edit that map to the armature's bone names and save it as your own .toml")
 
 
 def _rot(M) -> np.ndarray:
@@ -127,7 +232,7 @@ def leg_length(rest_b44, names, chain) -> float:
 
 
 def retarget_matrices(src_rest_b44, src_pose_fb44, tgt_rest_b44, tgt_parents, pairs, root_pair,
-                      *, scale: float = 1.0) -> np.ndarray:
+                      *, scale: float = 1.0, feet=(), up=None) -> np.ndarray:
     """Posed target bone matrices (F, Bt, 4, 4), in the common frame.
 
     Parameters
@@ -140,6 +245,12 @@ def retarget_matrices(src_rest_b44, src_pose_fb44, tgt_rest_b44, tgt_parents, pa
     root_pair : (target index, source index): the pair that carries the translation
     scale : float
         Root displacement scale (target leg length / source leg length).
+    feet : iterable of target indices, optional
+        The target's foot bones: the root is raised or lowered (along ``up``, the common
+        frame's up direction) by the constant that keeps their mean height at the target's
+        rest height while the source stands in its rest pose.  A target whose rest legs
+        are bent (a metarig's knees) straightens them when the source's legs are straight;
+        without this its feet would sink below the floor by the difference.
     """
     Rs = _rot(src_rest_b44)
     Ps = _rot(src_pose_fb44)
@@ -151,6 +262,13 @@ def retarget_matrices(src_rest_b44, src_pose_fb44, tgt_rest_b44, tgt_parents, pa
     if any(p >= i for i, p in enumerate(parents)):
         raise RetargetError("target bones must come after their parents")
     F, Bt = Ps.shape[0], Rt.shape[0]
+    feet = [int(f) for f in feet]
+    if feet and up is not None:
+        rest_pose = retarget_matrices(src_rest_b44, np.asarray(src_rest_b44)[None], tgt_rest_b44, tgt_parents,
+                                      pairs, root_pair, scale=scale)[0]
+        u = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+        lift = float(np.mean([(ht[f] - rest_pose[f, :3, 3]) @ u for f in feet]))
+        hs_rest = hs_rest - (lift / scale) * u if scale else hs_rest
     src_of = {int(t): int(s) for t, s in pairs}
     rt, rs = (int(v) for v in root_pair)
     out = np.zeros((F, Bt, 4, 4))
@@ -159,7 +277,7 @@ def retarget_matrices(src_rest_b44, src_pose_fb44, tgt_rest_b44, tgt_parents, pa
         p = parents[t]
         if t in src_of:
             s = src_of[t]
-            C = _swing(Rt[t][:, 1], Rs[s][:, 1])
+            C = np.eye(3) if t == rt else _swing(Rt[t][:, 1], Rs[s][:, 1])
             W = Ps[:, s] @ Rs[s].T @ C @ Rt[t]
         elif p >= 0:
             W = out[:, p, :3, :3] @ (Rt[p].T @ Rt[t])
