@@ -247,7 +247,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     from .addon.headless import add_bake_arguments, run_bake  # imports no bpy until it runs
 
-    p = sub.add_parser("bake", help="bake a poses.json into Blender: take.blend, .glb, .fbx, .bvh")
+    p = sub.add_parser("bake", help="bake a poses.json into Blender: take.blend, .glb, .fbx, .bvh "
+                       "(--target RIG.blend --map MAP: also retargeted onto your character)")
     add_bake_arguments(p)
     p.set_defaults(func=run_bake)
 

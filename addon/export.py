@@ -79,6 +79,12 @@ def _check_dir(path: Path) -> Path:
     return path
 
 
+def _with_meshes(arm_obj, mesh_obj) -> list:
+    """``[arm_obj]`` plus ``mesh_obj``: None, one object or a list (a character's meshes)."""
+    meshes = mesh_obj if isinstance(mesh_obj, (list, tuple)) else [mesh_obj]
+    return [arm_obj] + [m for m in meshes if m is not None]
+
+
 def _frame_range(arm_obj, scene):
     ad = arm_obj.animation_data
     if ad is not None and ad.action is not None:
@@ -88,11 +94,12 @@ def _frame_range(arm_obj, scene):
 
 
 def export_glb(context, path, arm_obj, mesh_obj=None) -> Path:
-    """Write ``path`` (.glb): the armature, its skinned mesh and the active action."""
+    """Write ``path`` (.glb): the armature, its skinned mesh(es) (one object or a list) and
+    the active action."""
     path = _check_dir(path)
     ad = arm_obj.animation_data
     anim_name = ad.action.name if ad is not None and ad.action is not None else "Animation"
-    with _Selection(context, [arm_obj, mesh_obj]):
+    with _Selection(context, _with_meshes(arm_obj, mesh_obj)):
         _run("glTF", path, bpy.ops.export_scene.gltf,
             filepath=str(path), export_format='GLB', use_selection=True,
             export_yup=True, export_apply=False, export_cameras=False, export_lights=False,
@@ -108,9 +115,10 @@ def export_glb(context, path, arm_obj, mesh_obj=None) -> Path:
 
 
 def export_fbx(context, path, arm_obj, mesh_obj=None) -> Path:
-    """Write ``path`` (.fbx): armature + mesh, the current animation, keys on every frame."""
+    """Write ``path`` (.fbx): armature + mesh(es) (one object or a list), the current
+    animation, keys on every frame."""
     path = _check_dir(path)
-    with _Selection(context, [arm_obj, mesh_obj]):
+    with _Selection(context, _with_meshes(arm_obj, mesh_obj)):
         _run("FBX", path, bpy.ops.export_scene.fbx,
             filepath=str(path), use_selection=True, object_types={'ARMATURE', 'MESH'},
             axis_forward='-Z', axis_up='Y', global_scale=1.0, apply_unit_scale=True,

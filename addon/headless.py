@@ -11,6 +11,15 @@ Three ways in, all ending in :func:`bake_take`:
 
 This is *baking given poses*: ``mocap run`` (track a take, then bake) needs the tracker,
 which is a separate stage.
+
+With ``--target RIG.blend`` (and ``--map``, default ``auto``: the first shipped map whose
+bones the character has) the character's armature and the meshes it deforms are
+appended from RIG.blend, the mocap action is retargeted onto it
+(:func:`.retarget_ops.retarget`), the output .blend holds it with its action, and each
+of glb / fbx also goes out as ``<basename>_retargeted.glb`` / ``.fbx``: the character
+alone (armature + its meshes, its action), with the same export settings as the mocap
+armature's (BLENDER_NOTES.md's export traps: no leaf bones, only the active action, keys
+on every frame).
 """
 from __future__ import annotations
 
@@ -40,7 +49,8 @@ def drain(gen):
 def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_path=None,
               stature: float = 1.75, build: float = 1.0, outputs=OUTPUTS, frame_start: int = 1,
               bvh_up: str = 'Y', show_footage: bool = True, reset: bool = True,
-              basename: str = "take", footage_dir=None) -> dict:
+              basename: str = "take", footage_dir=None, target=None, target_object=None,
+              bone_map="auto", allow_missing: bool = False) -> dict:
     """Build the scene from scratch, bake ``poses_path`` and write ``outputs`` into ``out_dir``.
 
     Parameters
@@ -61,10 +71,20 @@ def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_pat
     footage_dir : path-like, optional
         ``<camera>/NNNNNN.jpg`` image sequences to show behind the cameras instead of the
         take's own footage (the undistorted frames of :func:`undistort_footage`).
+    target : path-like, optional
+        A .blend with the character to retarget onto (see the module docstring).
+    target_object : str, optional
+        The character's armature object in ``target`` (default: the one that fits the map).
+    bone_map : str
+        ``auto``, a shipped map's name or a bone map .toml.
+    allow_missing : bool
+        Leave out the map's bones that the character lacks (default: an error).
 
     Returns
     -------
-    dict mapping each output to its path, plus ``"frames"`` and ``"cameras"`` counts.
+    dict mapping each output to its path (``"glb_retargeted"``, ``"fbx_retargeted"`` for
+    the character), plus ``"frames"`` and ``"cameras"`` counts and ``"target"`` (the
+    character's armature name, with a target).
     """
     import bpy
 
@@ -72,7 +92,7 @@ def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_pat
     from ..core.calibration import read_calibration
     from ..core.poses_io import read_poses_json
     from ..core.take import open_take
-    from . import armature, bake, export, rig_import
+    from . import armature, bake, export, retarget_ops, rig_import
 
     outputs = tuple(outputs)
     bad = [o for o in outputs if o not in OUTPUTS]
@@ -82,6 +102,10 @@ def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_pat
     seq = read_poses_json(poses_path)           # fail early, before touching the scene
     model = BodyModel.load_json(model_path) if model_path else default_model(stature, build)
     take = None
+    if target is not None and not Path(target).is_file():
+        raise MocapError(f"target rig {target}: no such file (a .blend holding your character's armature)")
+    if target is not None and str(bone_map).lower() != "auto":
+        retarget_ops.resolve_map(bone_map)          # a bad map fails before the scene is built
     if take_dir is not None:
         # absolute footage paths: the .blend is saved in a staging folder and moved, so
         # paths relative to it would break (and a relative take path is relative to the
@@ -122,6 +146,15 @@ def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_pat
     if formats:
         result.update(drain(export.export_iter(context, out_dir, arm_obj, mesh_obj, basename=basename,
                                                 formats=formats, bvh_up=bvh_up)))
+    if target is not None:
+        char, meshes = retarget_ops.load_character(scene, target, object_name=target_object, bone_map=bone_map)
+        f0, f1 = arm_obj.animation_data.action.frame_range
+        retarget_ops.retarget(scene, arm_obj, char, bone_map, frame_range=(int(round(f0)), int(round(f1))),
+                              action_name=f"{take_name}_{char.name}", allow_missing=allow_missing)
+        result["target"] = char.name
+        for fmt, write in (("glb", export.export_glb), ("fbx", export.export_fbx)):
+            if fmt in outputs:
+                result[f"{fmt}_retargeted"] = write(context, out_dir / f"{basename}_retargeted.{fmt}", char, meshes)
     if "blend" in outputs:
         path = (out_dir / f"{basename}.blend").resolve()
         bpy.ops.wm.save_as_mainfile(filepath=str(path), check_existing=False, relative_remap=False)
@@ -190,17 +223,30 @@ def add_bake_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frame-start", type=int, default=1, help="scene frame of the take's frame 0")
     p.add_argument("--bvh-up", choices=("Y", "Z"), default="Y", help="BVH up axis")
     p.add_argument("--no-footage", action="store_true", help="do not attach footage to the cameras")
+    p.add_argument("--target", metavar="RIG_BLEND",
+                   help="retarget onto the character in this .blend (also writes <basename>_retargeted.glb/.fbx)")
+    p.add_argument("--target-object", metavar="NAME", help="the character's armature object in --target "
+                   "(default: the one armature that fits the map)")
+    p.add_argument("--map", default="auto", metavar="MAP",
+                   help="bone map for --target: auto (detected from the bone names), mixamo, unreal, rigify, "
+                        "rigify_metarig, rigify_def, or a .toml file")
+    p.add_argument("--allow-missing-bones", action="store_true",
+                   help="with --target: leave out the map's bones the character lacks instead of stopping")
 
 
 def run_bake(args) -> int:
     """Run the ``bake`` command from parsed ``args``; prints what it wrote."""
+    if (args.target_object or args.map != "auto" or args.allow_missing_bones) and not args.target:
+        print("note: --target-object, --map and --allow-missing-bones only apply with --target", file=sys.stderr)
     res = bake_take(args.out, args.poses, take_dir=args.take, calibration=args.calibration,
                     model_path=args.model, stature=args.stature, build=args.build,
                     outputs=[o.strip() for o in args.outputs.split(",") if o.strip()],
                     frame_start=args.frame_start, bvh_up=args.bvh_up,
-                    show_footage=not args.no_footage)
-    print(f"baked {res['frames']} frames, {res['cameras']} cameras")
-    for k in OUTPUTS:
+                    show_footage=not args.no_footage, target=args.target, target_object=args.target_object,
+                    bone_map=args.map, allow_missing=args.allow_missing_bones)
+    print(f"baked {res['frames']} frames, {res['cameras']} cameras"
+          + (f", retargeted onto {res['target']}" if "target" in res else ""))
+    for k in OUTPUTS + ("glb_retargeted", "fbx_retargeted"):
         if k in res:
             print(f"  {k}: {res[k]}")
     return 0

@@ -109,3 +109,159 @@ def test_retarget_operator_reports_a_wrong_map(ext, scene):
     with pytest.raises(RuntimeError, match="lacks the map's root bone 'pelvis'"):
         bpy.ops.mocap.retarget(bone_map="unreal")      # reported as an error, {'CANCELLED'}
     assert tgt.animation_data is None or tgt.animation_data.action is None
+
+
+def _rename(obj, old, new):
+    obj.data.bones[old].name = new
+
+
+def _directions_worst(scene, src, tgt, pairs, frames):
+    worst = 0.0
+    for f in frames:
+        scene.frame_set(f)
+        for s, t in pairs:
+            ps, pt = src.pose.bones[s], tgt.pose.bones[t]
+            ds = np.array(src.matrix_world @ ps.tail) - np.array(src.matrix_world @ ps.head)
+            dt = np.array(tgt.matrix_world @ pt.tail) - np.array(tgt.matrix_world @ pt.head)
+            c = ds @ dt / (np.linalg.norm(ds) * np.linalg.norm(dt))
+            worst = max(worst, float(np.degrees(np.arccos(np.clip(c, -1, 1)))))
+    return worst
+
+
+def test_panel_edit_save_and_missing_bones(ext, scene, tmp_path):
+    """The Retarget panel's flow: a map that names a bone the character lacks stops with
+    the bone's name; Edit Map fills the pairs, one is renamed to the character's bone, the
+    edited map retargets; Save Map writes a TOML that reads back and is used from then on."""
+    import bpy
+
+    core_rt = ext.mod("core.retarget")
+    bones = core_rt.load_map("mixamo").bones
+    src = _bake_source(ext, scene)
+    tgt = _build_target(scene, src, bones)
+    _rename(tgt, "mixamorig:LeftHand", "hand_left_custom")
+    scene.mocap.armature = src
+    bpy.context.view_layer.objects.active = tgt
+    assert hasattr(bpy.types, "MOCAP_PT_retarget")
+    s = scene.mocap_retarget
+    s.bone_map = 'mixamo'
+    with pytest.raises(RuntimeError, match=r"lacks 1 bone\(s\) that the map 'mixamo' names \(missing: "
+                                           r"'mixamorig:LeftHand'\)"):
+        bpy.ops.mocap.retarget()
+    assert tgt.animation_data is None or tgt.animation_data.action is None
+    s.bone_map = 'AUTO'                      # nothing fits: the closest map and what it lacks
+    with pytest.raises(RuntimeError, match="the closest, 'mixamo', lacks 'mixamorig:LeftHand'"):
+        bpy.ops.mocap.retarget()
+    s.bone_map = 'mixamo'
+    assert bpy.ops.mocap.retarget_edit_map() == {'FINISHED'}
+    assert s.bone_map == 'EDITED' and len(s.pairs) == len(bones)
+    next(p for p in s.pairs if p.source == "hand.L").target = "hand_left_custom"
+    assert bpy.ops.mocap.retarget() == {'FINISHED'}
+    pairs = [(k, v) for k, v in bones.items() if k != "hand.L"] + [("hand.L", "hand_left_custom")]
+    frames = (scene.frame_start, scene.frame_start + 4, scene.frame_end)
+    assert _directions_worst(scene, src, tgt, pairs, frames) < 1.0
+    path = tmp_path / "maps" / "my_character.toml"
+    assert bpy.ops.mocap.retarget_save_map(filepath=str(path)) == {'FINISHED'}
+    assert s.bone_map == 'FILE' and s.map_path == str(path)
+    saved = core_rt.load_map(path)
+    assert saved.bones == dict(pairs) | {}, saved.bones
+    # the file is what the panel uses now; a hand-edited file's mistake is reported
+    tgt.animation_data.action = None
+    assert bpy.ops.mocap.retarget() == {'FINISHED'}
+    assert _directions_worst(scene, src, tgt, pairs, frames) < 1.0
+    path.write_text(path.read_text().replace('"hand_left_custom"', '"no_such_bone"'))
+    with pytest.raises(RuntimeError, match="missing: 'no_such_bone'"):
+        bpy.ops.mocap.retarget()
+    s.allow_missing = True                   # ... or skipped on request
+    assert bpy.ops.mocap.retarget() == {'FINISHED'}
+
+
+def _character_blend(ext, scene, path, bones):
+    """A .blend holding a Mixamo-named character (A-pose, other rolls, 0.85 scale, turned)
+    with a mesh deformed by it, plus an unrelated armature."""
+    import bpy
+
+    src = _bake_source(ext, scene)
+    tgt = _build_target(scene, src, bones)
+    me = bpy.data.meshes.new("Body")
+    heads = [np.array(tgt.data.bones[b].head_local) for b in ("mixamorig:Hips", "mixamorig:LeftLeg",
+                                                              "mixamorig:RightArm")]
+    me.from_pydata([tuple(h) for h in heads], [], [(0, 1, 2)])
+    body = bpy.data.objects.new("Body", me)
+    scene.collection.objects.link(body)
+    body.parent = tgt
+    for i, b in enumerate(("mixamorig:Hips", "mixamorig:LeftLeg", "mixamorig:RightArm")):
+        body.vertex_groups.new(name=b).add([i], 1.0, 'REPLACE')
+    body.modifiers.new("Armature", 'ARMATURE').object = tgt
+    other = bpy.data.objects.new("Other", bpy.data.armatures.new("Other"))
+    scene.collection.objects.link(other)
+    bpy.data.objects.remove(src)
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), check_existing=False)
+
+
+def test_headless_bake_onto_a_character_blend(ext, scene, tmp_path):
+    """``mocap bake --target RIG.blend --map mixamo``: the output .blend holds the character
+    keyed to follow the mocap armature (directions within 1 deg), and the retargeted
+    character's FBX and glTF re-import with its bones where the .blend has them (1 mm)."""
+    import bpy
+
+    main = ext.headless.main
+    bones = ext.mod("core.retarget").load_map("mixamo").bones
+    rig = tmp_path / "character.blend"
+    _character_blend(ext, scene, rig, bones)
+    tr, rv = ext.smooth_motion(N, seed=3)
+    poses = tmp_path / "poses.json"
+    ext.poses_io.write_poses_json(poses, ext.poses_io.PoseSequence(np.arange(N), tr, rv, None, fps=30.0))
+    out = tmp_path / "out"
+    assert main(["bake", "--poses", str(poses), "--out", str(out), "--outputs", "blend,glb,fbx",
+                 "--target", str(rig), "--map", "mixamo"]) == 0
+    for name in ("take.blend", "take.glb", "take.fbx", "take_retargeted.glb", "take_retargeted.fbx"):
+        assert (out / name).is_file(), name
+    bpy.ops.wm.open_mainfile(filepath=str(out / "take.blend"))
+    sc = bpy.context.scene
+    char = sc.objects["Character"]
+    src = next(o for o in sc.objects if o.type == 'ARMATURE' and "mocap_model" in o)
+    assert "Body" in sc.objects and "Other" not in sc.objects       # the character, not the whole file
+    assert char.animation_data.action.name.endswith("_Character")
+    frames = (sc.frame_start, sc.frame_start + 3, sc.frame_end)
+    assert _directions_worst(sc, src, char, list(bones.items()), frames) < 1.0
+    want = {}
+    for f in frames:
+        sc.frame_set(f)
+        want[f] = {t: np.array(char.matrix_world @ char.pose.bones[t].head) for t in bones.values()}
+    for fmt in ("fbx", "glb"):
+        bpy.ops.wm.read_homefile(use_empty=True)
+        sc = bpy.context.scene
+        sc.render.fps, sc.render.fps_base = 30, 1.0
+        if fmt == "fbx":
+            bpy.ops.import_scene.fbx(filepath=str(out / "take_retargeted.fbx"), anim_offset=0.0)
+        else:
+            bpy.ops.import_scene.gltf(filepath=str(out / "take_retargeted.glb"))
+        arms = [o for o in sc.objects if o.type == 'ARMATURE']
+        assert len(arms) == 1 and any(o.type == 'MESH' for o in sc.objects), fmt
+        arm = arms[0]
+        assert set(bones.values()) <= {b.name for b in arm.data.bones}
+        worst = 0.0
+        for f, heads in want.items():
+            sc.frame_set(f)
+            for t, h in heads.items():
+                worst = max(worst, float(np.linalg.norm(np.array(arm.matrix_world @ arm.pose.bones[t].head) - h)))
+        assert worst < 1e-3, (fmt, worst)
+
+
+def test_headless_bake_target_errors(ext, scene, tmp_path, capsys):
+    main = ext.headless.main
+    bones = ext.mod("core.retarget").load_map("mixamo").bones
+    rig = tmp_path / "character.blend"
+    _character_blend(ext, scene, rig, bones)
+    tr, rv = ext.smooth_motion(N, seed=3)
+    poses = tmp_path / "poses.json"
+    ext.poses_io.write_poses_json(poses, ext.poses_io.PoseSequence(np.arange(N), tr, rv, None, fps=30.0))
+    args = ["bake", "--poses", str(poses), "--out", str(tmp_path / "o"), "--outputs", "blend", "--target"]
+    assert main(args + [str(tmp_path / "nope.blend")]) == 2
+    assert "nope.blend: no such file" in capsys.readouterr().err
+    assert main(args + [str(rig), "--map", "unreal"]) == 2
+    assert "no armature fits the bone map (armatures: Character, Other)" in capsys.readouterr().err
+    assert main(args + [str(rig), "--map", "unreal", "--target-object", "Character"]) == 2
+    assert "lacks the map's root bone 'pelvis'" in capsys.readouterr().err
+    assert main(args + [str(rig)]) == 0                        # --map auto finds mixamo
+    assert "retargeted onto Character" in capsys.readouterr().out
