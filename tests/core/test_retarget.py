@@ -127,3 +127,59 @@ def test_user_map_and_errors(tmp_path):
         load_map(p)
     with pytest.raises(RetargetError, match="neither a shipped map"):
         load_map("no_such_map")
+
+
+def test_bent_knee_rest_keeps_the_feet_at_rest_height():
+    """A target whose rest knees are bent (a metarig's) straightens them when the source
+    stands straight; with ``feet`` the root rises by what keeps the feet's mean height at
+    the target's rest height (without it they sink by the lost length)."""
+    bmap = load_map("mixamo")
+    br, _ = source_rig(1)
+    names, parents, rest = target_rig(bmap, br, scale=1.0)
+    t = {k: names.index(v) for k, v in bmap.bones.items()}
+    for side in "LR":                         # knees 5 cm forward in the target's rest
+        th, sh, ft = t[f"thigh.{side}"], t[f"shin.{side}"], t[f"foot.{side}"]
+        rest[sh, 1, 3] -= 0.05
+        for b, c in ((th, sh), (sh, ft)):     # bones point head -> child's head, as in Blender
+            rest[b, :3, :3] = vec_roll_to_matrix((rest[c, :3, 3] - rest[b, :3, 3])[None], np.array([0.3]))[0]
+    pairs = [(names.index(v), list(br.names).index(k)) for k, v in bmap.bones.items()]
+    root = (t["spine"], list(br.names).index("spine"))
+    feet = [t["foot.L"], t["foot.R"]]
+    up = np.array([0.0, 0.0, 1.0])
+    plain = retarget_matrices(br.matrices, br.matrices[None], rest, parents, pairs, root)
+    held = retarget_matrices(br.matrices, br.matrices[None], rest, parents, pairs, root, feet=feet, up=up)
+    sink = plain[0, feet, 2, 3] - rest[feet, 2, 3]
+    assert np.all(sink < -2e-3)               # the straightened legs are longer: the feet sink
+    np.testing.assert_allclose(held[0, feet, 2, 3].mean(), rest[feet, 2, 3].mean(), atol=1e-9)
+    # only the height of the root pair (and all below it) changes, by a constant
+    np.testing.assert_allclose(held[0, :, :3, :3], plain[0, :, :3, :3], atol=1e-12)
+    d = held[0, 1:, :3, 3] - plain[0, 1:, :3, 3]          # bone 0: the unmapped top bone, not moved
+    assert d[0, 2] > 2e-3                                  # raised by what the feet sank
+    np.testing.assert_allclose(d, np.broadcast_to([0, 0, d[0, 2]], d.shape), atol=1e-12)
+
+
+def test_save_map_round_trip_with_properties_and_guess(tmp_path):
+    from mocap.core.retarget import BoneMap, check_map, guess_map, save_map
+
+    m = BoneMap({"spine": "Hips \"main\"", "thigh.L": "UpLeg.L", "hand.R": "ñ:hand"}, "mine",
+                {"UpLeg.L": {"IK_FK": 1.0, "flag": True, "mode": "fk", "n": 3}})
+    p = save_map(m, tmp_path / "sub" / "mine.toml", comment="two\nlines")
+    back = load_map(p)
+    assert back.bones == m.bones and back.properties == m.properties
+    assert load_map("rigify").properties["upper_arm_parent.L"] == {"IK_FK": 1.0}
+    with pytest.raises(RetargetError, match="name it .toml"):
+        save_map(m, tmp_path / "mine.txt")
+    names = list(load_map("unreal").bones.values()) + ["root", "spine_01"]
+    assert guess_map(names).name == "unreal"
+    with pytest.raises(RetargetError, match=r"the closest, 'unreal', lacks 'hand_l'"):
+        guess_map([n for n in names if n != "hand_l"])
+    with pytest.raises(RetargetError, match=r"lacks 2 bone\(s\) that the map 'unreal' names \(missing: "
+                                            r"'hand_l', 'foot_r'\)"):
+        check_map(load_map("unreal"), [n for n in names if n not in ("hand_l", "foot_r")])
+    kept = check_map(load_map("unreal"), [n for n in names if n != "hand_l"], allow_missing=True)
+    assert len(kept) == 14 and ("hand.L", "hand_l") not in kept
+    with pytest.raises(RetargetError, match="root bone 'pelvis'"):
+        check_map(load_map("unreal"), [n for n in names if n != "pelvis"], allow_missing=True)
+    p.write_text('[bones]\nspine = "a"\n\n[properties]\n"a" = 3\n')
+    with pytest.raises(RetargetError, match=r"\[properties\] must hold"):
+        load_map(p)
