@@ -93,9 +93,9 @@ def _frame_range(arm_obj, scene):
     return scene.frame_start, scene.frame_end
 
 
-def export_glb(context, path, arm_obj, mesh_obj=None) -> Path:
+def export_glb(context, path, arm_obj, mesh_obj=None, *, deform_only: bool = False) -> Path:
     """Write ``path`` (.glb): the armature, its skinned mesh(es) (one object or a list) and
-    the active action."""
+    the active action; ``deform_only``: only the deforming bones (a control rig's skeleton)."""
     path = _check_dir(path)
     ad = arm_obj.animation_data
     anim_name = ad.action.name if ad is not None and ad.action is not None else "Animation"
@@ -107,16 +107,16 @@ def export_glb(context, path, arm_obj, mesh_obj=None) -> Path:
             export_force_sampling=True, export_frame_step=1,
             export_optimize_animation_size=False, export_optimize_animation_keep_anim_armature=True,
             export_anim_slide_to_zero=False, export_negative_frame='SLIDE',
-            export_skins=True, export_def_bones=False, export_leaf_bone=False,
+            export_skins=True, export_def_bones=deform_only, export_leaf_bone=False,
             export_reset_pose_bones=True, export_rest_position_armature=True,
             export_nla_strips_merged_animation_name=anim_name,
             export_materials='EXPORT', export_extras=False)
     return path
 
 
-def export_fbx(context, path, arm_obj, mesh_obj=None) -> Path:
+def export_fbx(context, path, arm_obj, mesh_obj=None, *, deform_only: bool = False) -> Path:
     """Write ``path`` (.fbx): armature + mesh(es) (one object or a list), the current
-    animation, keys on every frame."""
+    animation, keys on every frame; ``deform_only``: only the deforming bones."""
     path = _check_dir(path)
     with _Selection(context, _with_meshes(arm_obj, mesh_obj)):
         _run("FBX", path, bpy.ops.export_scene.fbx,
@@ -124,7 +124,7 @@ def export_fbx(context, path, arm_obj, mesh_obj=None) -> Path:
             axis_forward='-Z', axis_up='Y', global_scale=1.0, apply_unit_scale=True,
             apply_scale_options='FBX_SCALE_NONE', use_space_transform=True,
             add_leaf_bones=False, primary_bone_axis='Y', secondary_bone_axis='X',
-            use_armature_deform_only=False, armature_nodetype='NULL',
+            use_armature_deform_only=deform_only, armature_nodetype='NULL',
             bake_anim=True, bake_anim_use_all_bones=True, bake_anim_use_nla_strips=False,
             bake_anim_use_all_actions=False, bake_anim_force_startend_keying=True,
             bake_anim_step=1.0, bake_anim_simplify_factor=0.0,

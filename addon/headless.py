@@ -19,7 +19,8 @@ appended from RIG.blend, the mocap action is retargeted onto it
 of glb / fbx also goes out as ``<basename>_retargeted.glb`` / ``.fbx``: the character
 alone (armature + its meshes, its action), with the same export settings as the mocap
 armature's (BLENDER_NOTES.md's export traps: no leaf bones, only the active action, keys
-on every frame).
+on every frame); a control rig (constraints move its bones, as in a generated Rigify
+rig) goes out as its deform bones only, the skeleton game engines take.
 """
 from __future__ import annotations
 
@@ -152,9 +153,13 @@ def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_pat
         retarget_ops.retarget(scene, arm_obj, char, bone_map, frame_range=(int(round(f0)), int(round(f1))),
                               action_name=f"{take_name}_{char.name}", allow_missing=allow_missing)
         result["target"] = char.name
+        # a control rig (constraints move its bones: Rigify) goes out as its deforming
+        # skeleton, as game engines take it; a plain armature with all its bones
+        deform_only = retarget_ops._constrained(char)
         for fmt, write in (("glb", export.export_glb), ("fbx", export.export_fbx)):
             if fmt in outputs:
-                result[f"{fmt}_retargeted"] = write(context, out_dir / f"{basename}_retargeted.{fmt}", char, meshes)
+                result[f"{fmt}_retargeted"] = write(context, out_dir / f"{basename}_retargeted.{fmt}", char, meshes,
+                                                    deform_only=deform_only)
     if "blend" in outputs:
         path = (out_dir / f"{basename}.blend").resolve()
         bpy.ops.wm.save_as_mainfile(filepath=str(path), check_existing=False, relative_remap=False)

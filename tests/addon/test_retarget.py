@@ -263,5 +263,71 @@ def test_headless_bake_target_errors(ext, scene, tmp_path, capsys):
     assert "no armature fits the bone map (armatures: Character, Other)" in capsys.readouterr().err
     assert main(args + [str(rig), "--map", "unreal", "--target-object", "Character"]) == 2
     assert "lacks the map's root bone 'pelvis'" in capsys.readouterr().err
-    assert main(args + [str(rig)]) == 0                        # --map auto finds mixamo
+    cli = ext.mod("cli").main                                # `blender -c mocap bake ...`, `mocap bake ...`
+    assert cli(args + [str(rig)]) == 0                         # --map auto finds mixamo
     assert "retargeted onto Character" in capsys.readouterr().out
+
+
+class _Layout:
+    """Records what a panel's draw() puts in it (labels, and each row's alert state)."""
+
+    def __init__(self, log, parent=None):
+        self._log, self._parent = log, parent
+        self.alert = False
+
+    def _alert(self):
+        return self.alert or (self._parent is not None and self._parent._alert())
+
+    def _child(self, *a, **k):
+        return _Layout(self._log, self)
+
+    row = column = box = split = _child
+
+    def label(self, text="", **k):
+        self._log.append(("label", text, self._alert()))
+
+    def prop(self, data, name, text=None, **k):
+        self._log.append(("prop", name if text is None else text, self._alert()))
+
+    def prop_search(self, data, name, search_data, search_name, text="", **k):
+        self._log.append(("search", f"{text}={getattr(data, name)}", self._alert()))
+
+    def operator(self, idname, **k):
+        self._log.append(("operator", idname, self._alert()))
+
+
+def test_panel_draw_shows_the_map_and_missing_bones(ext, scene):
+    import bpy
+
+    rt = ext.mod("addon.retarget_ops")
+    bones = ext.mod("core.retarget").load_map("mixamo").bones
+    src = _bake_source(ext, scene)
+    tgt = _build_target(scene, src, bones)
+    scene.mocap.armature = src
+    bpy.context.view_layer.objects.active = tgt
+    s = scene.mocap_retarget
+
+    def draw():
+        log = []
+        panel = type("P", (), {"layout": _Layout(log)})()
+        rt.MOCAP_PT_retarget.draw(panel, bpy.context)
+        return log
+
+    s.bone_map = 'AUTO'
+    log = draw()
+    assert ("label", "Map: mixamo, all 15 bones found", False) in log
+    assert ("operator", "mocap.retarget", False) in log
+    _rename(tgt, "mixamorig:RightFoot", "foot_r")
+    s.bone_map = 'mixamo'
+    log = draw()
+    assert ("label", "Character lacks 1 bone(s) of this map:", True) in log
+    assert ("label", "mixamorig:RightFoot", True) in log
+    s.bone_map = 'AUTO'
+    assert any(k == "label" and "the closest, 'mixamo', lacks 'mixamorig:RightFoot'" in t and a for k, t, a in draw())
+    s.bone_map = 'mixamo'
+    assert bpy.ops.mocap.retarget_edit_map() == {'FINISHED'}
+    log = draw()
+    assert ("search", "foot.R=mixamorig:RightFoot", True) in log           # red: not on the character
+    assert ("search", "foot.L=mixamorig:LeftFoot", False) in log
+    s.bone_map = 'FILE'
+    assert ("prop", "map_path", False) in draw()

@@ -193,3 +193,53 @@ def test_rigify_def_skeleton(ext, scene, rigify_blend):
     pairs = [(s, t) for s, t in bmap.bones.items() if s != "spine"]
     legs = {x: (f"DEF-thigh.{x}", f"DEF-shin.{x}", f"DEF-foot.{x}") for x in SIDES}
     _check_retarget(scene, src, tgt, pairs, ("spine", "DEF-spine"), legs, straight=False)
+
+
+def test_headless_bake_onto_the_generated_rig_exports_its_deform_skeleton(ext, scene, rigify_blend, tmp_path):
+    """``mocap bake --target rigify.blend --map rigify``: the generated rig goes out as its
+    deforming skeleton (glTF: DEF bones only; FBX: with their non-deform ancestors), and
+    both re-import with the DEF limbs pointing where the mocap limbs point (1 deg) and
+    every DEF bone where the .blend has it (1 mm)."""
+    import bpy
+
+    tr, rv = ext.smooth_motion(N, seed=5)
+    poses = tmp_path / "poses.json"
+    ext.poses_io.write_poses_json(poses, ext.poses_io.PoseSequence(np.arange(N), tr, rv, None, fps=30.0))
+    out = tmp_path / "out"
+    assert ext.headless.main(["bake", "--poses", str(poses), "--out", str(out), "--outputs", "blend,glb,fbx",
+                              "--target", str(rigify_blend), "--map", "rigify"]) == 0
+    bpy.ops.wm.open_mainfile(filepath=str(out / "take.blend"))
+    sc = bpy.context.scene
+    src, rig = sc.objects["Mocap"], sc.objects["rig"]
+    pairs = [(f"{b}.{x}", f"DEF-{b}.{x}") for b in LIMBS for x in SIDES]
+    frames = (sc.frame_start, sc.frame_start + 3, sc.frame_end)
+    want = {}
+    for f in frames:
+        sc.frame_set(f)
+        S, T = _world(src), _world(rig)
+        want[f] = ({s: S[s][1][:3, 1] for s, _ in pairs},
+                   {b.name: T[b.name][1][:3, 3] for b in rig.data.bones if b.use_deform})
+    for fmt in ("glb", "fbx"):
+        bpy.ops.wm.read_homefile(use_empty=True)
+        sc = bpy.context.scene
+        sc.render.fps, sc.render.fps_base = 30, 1.0
+        if fmt == "fbx":
+            bpy.ops.import_scene.fbx(filepath=str(out / "take_retargeted.fbx"), anim_offset=0.0)
+        else:
+            bpy.ops.import_scene.gltf(filepath=str(out / "take_retargeted.glb"))
+        arm = next(o for o in sc.objects if o.type == 'ARMATURE')
+        names = {b.name for b in arm.data.bones}
+        assert names >= set(want[frames[0]][1]) and "upper_arm_fk.L" not in names, fmt
+        if fmt == "glb":
+            assert all(n.startswith("DEF-") for n in names)
+        worst_dir = worst_pos = 0.0
+        for f in frames:
+            sc.frame_set(f)
+            A = _world(arm)
+            for s, t in pairs:
+                pb = arm.pose.bones[t]
+                d = np.array(arm.matrix_world @ pb.tail) - np.array(arm.matrix_world @ pb.head)
+                worst_dir = max(worst_dir, _angle(want[f][0][s], d))
+            for b, h in want[f][1].items():
+                worst_pos = max(worst_pos, float(np.linalg.norm(A[b][1][:3, 3] - h)))
+        assert worst_dir < 1.0 and worst_pos < 1e-3, (fmt, worst_dir, worst_pos)
