@@ -18,12 +18,18 @@ def _bake_source(ext, scene):
     return arm
 
 
-def _build_target(scene, source, bones: dict, *, a_pose_deg=40.0, scale=0.85, seed=0):
+def _build_target(scene, source, bones: dict, *, a_pose_deg=40.0, scale=0.85, seed=0, fbx_like=False):
     """An armature with ``bones`` (mocap bone -> target name), an unmapped top bone and two
     extra spine bones, arms in an A-pose, random rolls, shorter proportions, and an object
-    turned and moved."""
+    turned and moved; ``fbx_like``: as an FBX import gives it (bones in centimetres, Y up,
+    the object turned 90 deg about X and scaled 0.01)."""
     import bpy
     from mathutils import Matrix
+
+    world = Matrix.Translation((1.5, -0.5, 0.0)) @ Matrix.Rotation(0.7, 4, 'Z')
+    if fbx_like:
+        world = world @ Matrix.Rotation(np.pi / 2, 4, 'X') @ Matrix.Scale(0.01, 4)
+    to_arm = np.linalg.inv(np.array(world))
 
     rng = np.random.default_rng(seed)
     arm = bpy.data.armatures.new("Character")
@@ -42,6 +48,8 @@ def _build_target(scene, source, bones: dict, *, a_pose_deg=40.0, scale=0.85, se
 
     def new(name, h, t, parent=None):
         b = eb.new(name)
+        h = (to_arm @ np.append(np.asarray(h, float), 1.0))[:3]
+        t = (to_arm @ np.append(np.asarray(t, float), 1.0))[:3]
         b.head, b.tail = [float(v) for v in h], [float(v) for v in t]
         b.roll = float(rng.uniform(-np.pi, np.pi))
         if parent is not None:
@@ -49,9 +57,10 @@ def _build_target(scene, source, bones: dict, *, a_pose_deg=40.0, scale=0.85, se
         return b
 
     new("root_top", [0, 0, 0], [0, 0.2, 0])
-    hips = new(bones["spine"], head("spine"), head("spine") + [0, 0, 0.1], "root_top")
-    mid = new("chest_a", hips.tail, head("spine") + 0.5 * (head("neck") - head("spine")), bones["spine"])
-    top = new("chest_b", mid.tail, head("neck"), "chest_a")
+    chest = head("spine") + 0.5 * (head("neck") - head("spine"))
+    new(bones["spine"], head("spine"), head("spine") + [0, 0, 0.1], "root_top")
+    new("chest_a", head("spine") + [0, 0, 0.1], chest, bones["spine"])
+    new("chest_b", chest, head("neck"), "chest_a")
     new(bones["neck"], head("neck"), tail("neck"), "chest_b")
     new(bones["head"], tail("neck"), tail("head"), bones["neck"])
     for s, sgn in (("L", 1.0), ("R", -1.0)):
@@ -66,20 +75,20 @@ def _build_target(scene, source, bones: dict, *, a_pose_deg=40.0, scale=0.85, se
         new(bones[f"thigh.{s}"], head(f"thigh.{s}"), head(f"shin.{s}"), bones["spine"])
         new(bones[f"shin.{s}"], head(f"shin.{s}"), head(f"foot.{s}"), bones[f"thigh.{s}"])
         new(bones[f"foot.{s}"], head(f"foot.{s}"), tail(f"foot.{s}"), bones[f"shin.{s}"])
-    del top
     bpy.ops.object.mode_set(mode='OBJECT')
-    obj.matrix_world = Matrix.Translation((1.5, -0.5, 0.0)) @ Matrix.Rotation(0.7, 4, 'Z')
+    obj.matrix_world = world
     return obj
 
 
-@pytest.mark.parametrize("map_name", ["mixamo", "unreal", "rigify_metarig"])
-def test_retarget_operator_directions_within_a_degree(ext, scene, map_name):
+@pytest.mark.parametrize("map_name,fbx_like", [("mixamo", False), ("mixamo", True), ("unreal", False),
+                                               ("rigify_metarig", False)])
+def test_retarget_operator_directions_within_a_degree(ext, scene, map_name, fbx_like):
     import bpy
 
     core_rt = ext.mod("core.retarget")
     bones = core_rt.load_map(map_name).bones
     src = _bake_source(ext, scene)
-    tgt = _build_target(scene, src, bones)
+    tgt = _build_target(scene, src, bones, fbx_like=fbx_like)
     scene.mocap.armature = src
     for o in scene.objects:
         o.select_set(False)
@@ -97,6 +106,19 @@ def test_retarget_operator_directions_within_a_degree(ext, scene, map_name):
             c = ds @ dt / (np.linalg.norm(ds) * np.linalg.norm(dt))
             worst = max(worst, float(np.degrees(np.arccos(np.clip(c, -1, 1)))))
     assert worst < 1.0, worst
+    # the legs and hips are the mocap's scaled by 0.85: the root and the ankles move by
+    # 0.85 times the mocap's motion, in the world (whatever the character object's transform)
+    names = [("spine", bones["spine"]), ("foot.L", bones["foot.L"]), ("foot.R", bones["foot.R"])]
+
+    def heads(f):
+        scene.frame_set(f)
+        return np.array([[np.array(o.matrix_world @ o.pose.bones[b].head) for o, b in ((src, s), (tgt, t))]
+                         for s, t in names])
+    h0 = heads(scene.frame_start)
+    for f in (scene.frame_start + 3, scene.frame_end):
+        d = heads(f) - h0
+        assert np.abs(d[:, 1] - 0.85 * d[:, 0]).max() < 1e-3, d
+        assert np.abs(d[:, 0]).max() > 0.05                        # the mocap did move
 
 
 def test_retarget_operator_reports_a_wrong_map(ext, scene):
