@@ -50,7 +50,7 @@ if str(ROOT) not in sys.path:
 
 from benchmarks.bench_contacts import f1, slide_mm  # noqa: E402
 from benchmarks.bench_dev_tracking import quick_take, score, truth_model  # noqa: E402
-from benchmarks.bench_smoothing import accel_rms  # noqa: E402
+from benchmarks.bench_smoothing import accel_rms, peak_speed  # noqa: E402
 
 TAKES = ROOT.parent / "shared" / "takes"
 OUT = ROOT / "out" / "finish_tracked"
@@ -94,7 +94,7 @@ def run(quick: bool = False) -> dict:
     res: dict = {}
     agg = {k: [] for k in ("d_smooth", "d_finish", "f1_p", "f1_t", "jit_gt", "slide_gt")}
     for v in VARIANTS:
-        agg[f"jit_{v}"], agg[f"slide_{v}"] = [], []
+        agg[f"jit_{v}"], agg[f"slide_{v}"], agg[f"peak_{v}"] = [], [], []
     for name in names:
         take = TAKES / name
         gt_take = quick_take(take, QUICK_FRAMES) if quick else take
@@ -121,18 +121,21 @@ def run(quick: bool = False) -> dict:
                 pred = detect_contacts(J, raw.poses.fps, ContactsConfig(),
                                        up_axis=1 if off.take.up_axis == "y" else 2)
         lost = scores["raw"]["lost_track_fraction"] > LOST_LIMIT
-        vals = {v: (accel_rms(joints[v]), slide_mm(joints[v], truth & ok[:, None])) for v in VARIANTS}
+        vals = {v: (accel_rms(joints[v]), slide_mm(joints[v], truth & ok[:, None]),
+                    peak_speed(joints[v]) / peak_speed(np.where(ok[:, None, None], gt, np.nan))) for v in VARIANTS}
         gt_vals = (accel_rms(gt), slide_mm(gt, truth))
         fs = f1(pred[ok].ravel(), truth[ok].ravel())[0]
         line = (f"   {name:8s} ({wall:.0f} s) MPJPE raw {scores['raw']['mpjpe_mm']:6.1f} smoothed "
                 f"{scores['smoothed']['mpjpe_mm']:6.1f} finished {scores['finished']['mpjpe_mm']:6.1f} mm; "
                 f"jitter gt {gt_vals[0]:5.1f} " + " ".join(f"{v} {vals[v][0]:5.1f}" for v in VARIANTS) +
                 f" m/s^2; slide gt {gt_vals[1]:4.1f} " + " ".join(f"{v} {vals[v][1]:4.1f}" for v in VARIANTS) +
-                f" mm/frame; contact F1 {fs:.2f}; lost {scores['raw']['lost_track_fraction']:.2f}")
+                " mm/frame; peak speed / gt " + " ".join(f"{v} {vals[v][2]:.2f}" for v in VARIANTS) +
+                f"; contact F1 {fs:.2f}; lost {scores['raw']['lost_track_fraction']:.2f}")
         print(line + ("  (lost: left out of the means)" if lost else ""), flush=True)
         for v in VARIANTS:
             res[f"tracked_jitter_accel_rms_{v}_{name}"] = vals[v][0]
             res[f"tracked_foot_slide_mm_{v}_{name}"] = vals[v][1]
+            res[f"tracked_peak_speed_ratio_{v}_{name}"] = vals[v][2]
         res[f"tracked_contact_f1_{name}"] = fs
         if lost:
             continue
@@ -145,6 +148,7 @@ def run(quick: bool = False) -> dict:
         for v in VARIANTS:
             agg[f"jit_{v}"].append(vals[v][0])
             agg[f"slide_{v}"].append(vals[v][1])
+            agg[f"peak_{v}"].append(vals[v][2])
     if not agg["d_smooth"]:
         return res
     mean = lambda k: float(np.nanmean(agg[k]))  # noqa: E731
@@ -155,6 +159,7 @@ def run(quick: bool = False) -> dict:
     for v in VARIANTS:
         res[f"tracked_jitter_accel_rms_{v}"] = mean(f"jit_{v}")
         res[f"tracked_foot_slide_mm_{v}"] = mean(f"slide_{v}")
+        res[f"tracked_peak_speed_ratio_{v}"] = float(np.min(agg[f"peak_{v}"]))
     res["tracked_contact_f1"] = f1(np.concatenate(agg["f1_p"]), np.concatenate(agg["f1_t"]))[0]
     res["tracked_takes_scored"] = float(len(agg["d_smooth"]))
     return {k: (v if not isinstance(v, float) or math.isfinite(v) else math.nan) for k, v in res.items()}
