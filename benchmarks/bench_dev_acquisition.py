@@ -12,7 +12,14 @@ cameras at 648 x 484, background plates) goes through ``mocap acquire``'s code p
   measured lengths (upper arm, forearm, thigh, shank on both sides, shoulder and hip widths,
   pelvis to neck, neck to head centre) between the acquired model's rest joints and
   ``subject.json``'s segment lengths; ``acq_dev_bone_error_mean_mm``: their mean;
-* ``acq_dev_seconds_per_take``: the slowest take's wall time.
+* ``acq_dev_seconds_per_take``: the slowest take's wall time;
+* where the bottom-up skeletons come from (the joints the skeleton fit starts from), over
+  the registered frames of both takes against ``ground_truth/joints.csv``:
+  ``acq_dev_bu_joint_error_mm`` (median distance over all joints), the median signed
+  error along the bone (proximal to distal; > 0: too far out along the limb)
+  ``acq_dev_bu_along_bias_mm_<elbow|wrist|knee|ankle>`` (both sides pooled), the median
+  height error of the hips ``acq_dev_bu_hip_height_bias_mm`` and the median distance of
+  the shoulders ``acq_dev_bu_shoulder_error_mm``.
 
 A take whose acquisition stops (too few registered frames) gives its registered count and
 NaN for the model's figures, so the table shows where it stands.  Girths are not scored:
@@ -89,6 +96,54 @@ def score_take(take: Path) -> dict:
     out[f"acq_dev_bone_error_max_mm_{name}"] = err[worst]
     out[f"acq_dev_bone_error_worst_{name}"] = worst
     out[f"acq_dev_bone_error_mean_mm_{name}"] = float(np.mean(list(err.values())))
+    out["_bu"] = bottom_up_joint_errors(take, acq)
+    return out
+
+
+#: (proximal, distal) joints of the limbs whose distal joint's along-bone bias is reported
+ALONG = {"elbow": (("r_shoulder", "r_elbow"), ("l_shoulder", "l_elbow")),
+         "wrist": (("r_elbow", "r_wrist"), ("l_elbow", "l_wrist")),
+         "knee": (("r_hip", "r_knee"), ("l_hip", "l_knee")),
+         "ankle": (("r_knee", "r_ankle"), ("l_knee", "l_ankle"))}
+
+
+def read_truth_joints(take: Path) -> dict:
+    """frame -> (15, 3) ground-truth joints in JOINTS order, world metres."""
+    rows: dict = {}
+    with open(take / "ground_truth" / "joints.csv") as f:
+        next(f)
+        for line in f:
+            fr, j, x, y, z = line.strip().split(",")
+            rows.setdefault(int(fr), {})[j] = (float(x), float(y), float(z))
+    return {fr: np.array([d[n] for n in JOINTS]) for fr, d in rows.items()}
+
+
+def bottom_up_joint_errors(take: Path, acq) -> dict:
+    """Per-joint errors of the bottom-up skeletons of the registered frames (lists, metres)."""
+    from mocap.core.run.config import load_config
+
+    truth = read_truth_joints(take)
+    examined = load_config().acquisition.frames_to_examine(sorted(truth))
+    out: dict = {"all": [], "hip_z": [], "shoulder": [], **{k: [] for k in ALONG}}
+    for fr, res in zip(examined, getattr(acq, "_results", [])):
+        if res is None or not res.ok or fr not in truth:
+            continue
+        J, G = np.asarray(res.joints, dtype=np.float64), truth[fr]
+        ok = np.all(np.isfinite(J), axis=1)
+        out["all"] += np.linalg.norm(J - G, axis=1)[ok].tolist()
+        for side in ("r_", "l_"):
+            i = JOINTS.index(side + "hip")
+            if ok[i]:
+                out["hip_z"].append(J[i, 2] - G[i, 2])
+            i = JOINTS.index(side + "shoulder")
+            if ok[i]:
+                out["shoulder"].append(float(np.linalg.norm(J[i] - G[i])))
+        for k, pairs in ALONG.items():
+            for a, b in pairs:
+                ia, ib = JOINTS.index(a), JOINTS.index(b)
+                u = G[ib] - G[ia]
+                if ok[ib] and np.linalg.norm(u) > 0:
+                    out[k].append(float(np.dot(J[ib] - G[ib], u / np.linalg.norm(u))))
     return out
 
 
@@ -99,8 +154,12 @@ def run(quick: bool = False) -> dict:
         print("   no ../shared/takes/*_acquisition: skipped")
         return {}
     res: dict = {}
+    bu: dict = {}
     for take in takes[:1] if quick else takes:
-        res.update(score_take(take))
+        r = score_take(take)
+        for k, v in r.pop("_bu", {}).items():
+            bu.setdefault(k, []).extend(v)
+        res.update(r)
     names = [t.name.removesuffix("_acquisition") for t in (takes[:1] if quick else takes)]
 
     def worst(prefix, fn=max):
@@ -112,6 +171,16 @@ def run(quick: bool = False) -> dict:
     res["acq_dev_bone_error_max_mm"] = worst("acq_dev_bone_error_max_mm")
     res["acq_dev_bone_error_mean_mm"] = worst("acq_dev_bone_error_mean_mm", lambda v: float(np.mean(v)))
     res["acq_dev_seconds_per_take"] = max(res[f"acq_dev_seconds_{n}"] for n in names)
+
+    def med(v):
+        return float(np.median(v) * 1000) if v else math.nan
+
+    if bu:
+        res["acq_dev_bu_joint_error_mm"] = med(bu["all"])
+        res["acq_dev_bu_hip_height_bias_mm"] = med(bu["hip_z"])
+        res["acq_dev_bu_shoulder_error_mm"] = med(bu["shoulder"])
+        for k in ALONG:
+            res[f"acq_dev_bu_along_bias_mm_{k}"] = med(bu[k])
     return res
 
 
