@@ -28,7 +28,9 @@ def register():
 
     from . import handlers, operators, panels, properties, retarget_ops
 
-    classes = properties.CLASSES + operators.CLASSES + retarget_ops.CLASSES + panels.CLASSES
+    # the retarget settings' groups first: scene.mocap's group points at them
+    classes = (retarget_ops.PROPERTY_CLASSES + properties.CLASSES + operators.CLASSES + retarget_ops.CLASSES
+               + panels.CLASSES)
     for cls in classes:
         bpy.utils.register_class(cls)
     _state["classes"] = classes

@@ -1,8 +1,11 @@
-"""The add-on's settings: one PropertyGroup, ``scene.mocap``."""
+"""The add-on's settings: one PropertyGroup, ``scene.mocap`` (the Retarget panel's in
+``scene.mocap.retarget``)."""
 
 import bpy
 from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
                        StringProperty)
+
+from .retarget_ops import MOCAP_PG_retarget
 
 
 def _is_armature(_self, obj) -> bool:
@@ -55,6 +58,7 @@ class MOCAP_PG_settings(bpy.types.PropertyGroup):
     mesh_detail: IntProperty(
         name="Mesh Detail", default=24, min=6, max=64,
         description="Vertices around each super-quadric")
+    retarget: PointerProperty(type=MOCAP_PG_retarget, name="Retarget")
 
 
 CLASSES = (MOCAP_PG_settings,)

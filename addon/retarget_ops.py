@@ -14,7 +14,7 @@ The "Retarget" panel (sidebar, Mocap tab) chooses the bone map (detected from th
 armature's bone names, a shipped one, a TOML file, or a map edited in the panel and saved
 as TOML); bones the map names that the target lacks are shown in red and stop
 ``MOCAP_OT_retarget`` ("Retarget to Active Armature") with a message naming them.
-Its settings are ``scene.mocap_retarget`` (:class:`MOCAP_PG_retarget`).
+Its settings are ``scene.mocap.retarget`` (:class:`MOCAP_PG_retarget`).
 """
 from __future__ import annotations
 
@@ -22,8 +22,7 @@ from pathlib import Path
 
 import bpy
 import numpy as np
-from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, PointerProperty,
-                       StringProperty)
+from bpy.props import BoolProperty, CollectionProperty, EnumProperty, StringProperty
 
 from ..core.errors import MocapError
 from ..core.animation.retarget import (BUILTIN_MAPS, LEGS, ROOT_BONE, BoneMap, RetargetError, basis_matrices,
@@ -32,7 +31,7 @@ from ..core.animation.retarget import (BUILTIN_MAPS, LEGS, ROOT_BONE, BoneMap, R
 from . import bake as _bake
 
 __all__ = ["retarget", "resolve_map", "load_character", "MOCAP_OT_retarget", "MOCAP_OT_retarget_edit_map",
-           "MOCAP_OT_retarget_save_map", "MOCAP_PG_retarget", "MOCAP_PT_retarget", "CLASSES"]
+           "MOCAP_OT_retarget_save_map", "MOCAP_PG_retarget", "MOCAP_PT_retarget", "CLASSES", "PROPERTY_CLASSES"]
 
 _MAP_LABELS = {"mixamo": "Mixamo", "unreal": "Unreal Mannequin", "rigify": "Rigify (generated rig, FK)",
                "rigify_metarig": "Rigify Metarig", "rigify_def": "Rigify DEF Bones"}
@@ -295,7 +294,7 @@ class MOCAP_PG_bone_pair(bpy.types.PropertyGroup):
 
 
 class MOCAP_PG_retarget(bpy.types.PropertyGroup):
-    """Retarget settings (``scene.mocap_retarget``)."""
+    """Retarget settings (``scene.mocap.retarget``)."""
 
     bone_map: EnumProperty(name="Bone Map", items=_ITEMS, default='AUTO',
                            description="How the mocap bones map onto your character's bones")
@@ -306,14 +305,6 @@ class MOCAP_PG_retarget(bpy.types.PropertyGroup):
     allow_missing: BoolProperty(name="Skip Missing Bones", default=False,
                                 description="Retarget the bones the character has and leave out the map's "
                                             "other bones (otherwise they are an error)")
-
-    @classmethod
-    def register(cls):
-        bpy.types.Scene.mocap_retarget = PointerProperty(type=cls)
-
-    @classmethod
-    def unregister(cls):
-        del bpy.types.Scene.mocap_retarget
 
 
 def _edited_map(s) -> BoneMap:
@@ -331,7 +322,7 @@ def _edited_map(s) -> BoneMap:
 
 def panel_map(scene, target) -> BoneMap:
     """The bone map the Retarget panel has chosen for ``target``."""
-    s = scene.mocap_retarget
+    s = scene.mocap.retarget
     if s.bone_map == 'EDITED':
         return _edited_map(s)
     if s.bone_map == 'FILE':
@@ -368,7 +359,7 @@ class MOCAP_OT_retarget(bpy.types.Operator):
             tgt = _target(context)
             bmap = resolve_map(self.bone_map, tgt) if self.bone_map else panel_map(context.scene, tgt)
             action = retarget(context.scene, src, tgt, bmap,
-                              allow_missing=context.scene.mocap_retarget.allow_missing)
+                              allow_missing=context.scene.mocap.retarget.allow_missing)
         except MocapError as exc:
             self.report({'ERROR'}, str(exc))
             return {'CANCELLED'}
@@ -385,7 +376,7 @@ class MOCAP_OT_retarget_edit_map(bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     def execute(self, context):
-        s = context.scene.mocap_retarget
+        s = context.scene.mocap.retarget
         try:
             tgt = context.object if context.object is not None and context.object.type == 'ARMATURE' else None
             if s.bone_map == 'EDITED':
@@ -421,7 +412,7 @@ class MOCAP_OT_retarget_save_map(bpy.types.Operator):
         return {'RUNNING_MODAL'}
 
     def execute(self, context):
-        s = context.scene.mocap_retarget
+        s = context.scene.mocap.retarget
         try:
             tgt = context.object if context.object is not None and context.object.type == 'ARMATURE' else None
             bmap = panel_map(context.scene, tgt)
@@ -446,7 +437,7 @@ class MOCAP_PT_retarget(bpy.types.Panel):
     bl_order = 10                       # below the main Mocap panel
 
     def draw(self, context):
-        s = context.scene.mocap_retarget
+        s = context.scene.mocap.retarget
         layout = self.layout
         layout.use_property_split = True
         layout.use_property_decorate = False
@@ -491,5 +482,6 @@ class MOCAP_PT_retarget(bpy.types.Panel):
         layout.operator("mocap.retarget", icon='ARMATURE_DATA')
 
 
-CLASSES = (MOCAP_PG_bone_pair, MOCAP_PG_retarget, MOCAP_OT_retarget, MOCAP_OT_retarget_edit_map,
-           MOCAP_OT_retarget_save_map, MOCAP_PT_retarget)
+#: registered before :mod:`.properties` (``scene.mocap.retarget`` points at them)
+PROPERTY_CLASSES = (MOCAP_PG_bone_pair, MOCAP_PG_retarget)
+CLASSES = (MOCAP_OT_retarget, MOCAP_OT_retarget_edit_map, MOCAP_OT_retarget_save_map, MOCAP_PT_retarget)

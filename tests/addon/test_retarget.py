@@ -164,7 +164,7 @@ def test_panel_edit_save_and_missing_bones(ext, scene, tmp_path):
     scene.mocap.armature = src
     bpy.context.view_layer.objects.active = tgt
     assert hasattr(bpy.types, "MOCAP_PT_retarget")
-    s = scene.mocap_retarget
+    s = scene.mocap.retarget
     s.bone_map = 'mixamo'
     with pytest.raises(RuntimeError, match=r"lacks 1 bone\(s\) that the map 'mixamo' names \(missing: "
                                            r"'mixamorig:LeftHand'\)"):
@@ -327,7 +327,7 @@ def test_panel_draw_shows_the_map_and_missing_bones(ext, scene):
     tgt = _build_target(scene, src, bones)
     scene.mocap.armature = src
     bpy.context.view_layer.objects.active = tgt
-    s = scene.mocap_retarget
+    s = scene.mocap.retarget
 
     def draw():
         log = []
