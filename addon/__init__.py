@@ -9,12 +9,10 @@ Modules, each a thin writer over ``core``:
 * :mod:`.export`     -- glTF / FBX / BVH with the settings each needs
 * :mod:`.headless`   -- ``mocap bake`` for ``blender -b`` and the ``bpy`` module
 * :mod:`.preview`    -- Workbench render of a camera's view over its footage
-* :mod:`.operators`, :mod:`.panels` -- the "Mocap" sidebar tab
+* :mod:`.operators`, :mod:`.panels` -- the "Mocap" sidebar tab: Import Camera Rig, Build
+  Model, Acquire Model and Track (in a worker thread, :mod:`.worker`), Bake, Export
+* :mod:`.retarget_ops` -- Retarget to Active Armature and its panel
 * :mod:`.handlers`   -- scene resolution follows the active imported camera
-
-The Acquire Model and Track buttons are not here yet: they call stages (acquisition,
-tracking) that do not exist; Build Model (from a model.json or the default model) and
-Bake (from a poses.json) cover the same ground for now.
 """
 from __future__ import annotations
 
