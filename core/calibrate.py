@@ -52,13 +52,15 @@ from typing import Callable
 import numpy as np
 
 from .board import Board, aruco_dictionaries
+from .calibrate_ba import BAProblem as _Problem, bundle_adjust, rodrigues_batch  # noqa: F401 (re-exported)
 from .calibration import natural_key, write_toml
 from .camera import Camera, Rig
 from .errors import CalibrateError, MocapError
 
-__all__ = ["calibrate", "open_footage", "detect_footage", "calibrate_intrinsics", "bundle_adjust",
+__all__ = ["calibrate", "solve_calibration", "coverage", "open_footage", "detect_footage", "calibrate_intrinsics", "bundle_adjust",
            "Footage", "Detections", "CalibrationResult", "rodrigues_batch"]
 
+MIN_COVERAGE = 0.25  # below this fraction of the image covered by corners, warn (distortion poorly determined)
 CHARUCO_OFFSET_PX = 0.5  # OpenCV's ChArUco corners minus the pixel-centre convention
 
 
@@ -293,20 +295,6 @@ def _sniff_dictionary(footage: Footage, board: Board) -> str | None:
 
 
 # ---------------------------------------------------------------------- rotations
-def rodrigues_batch(r_n3) -> np.ndarray:
-    """Rodrigues vectors (N, 3) radians -> rotation matrices (N, 3, 3), vectorised."""
-    r = np.asarray(r_n3, dtype=np.float64).reshape(-1, 3)
-    th = np.linalg.norm(r, axis=1)
-    small = th < 1e-12
-    k = r / np.where(small, 1.0, th)[:, None]
-    Kx = np.zeros((len(r), 3, 3))
-    Kx[:, 0, 1], Kx[:, 0, 2], Kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    Kx[:, 1, 0], Kx[:, 2, 0], Kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
-    s = np.where(small, 0.0, np.sin(th))[:, None, None]
-    c = np.where(small, 0.0, 1 - np.cos(th))[:, None, None]
-    return np.eye(3) + s * Kx + c * (Kx @ Kx)
-
-
 def _rvec(R) -> np.ndarray:
     import cv2
 
@@ -426,104 +414,16 @@ def _link_cameras(names, poses: list, min_shared: int):
     return root, order, parent, W
 
 
-# ---------------------------------------------------------------------- bundle adjustment
-def _project(Xc, intr, n_dist):
-    """Camera-frame points (M, 3) -> pixels (M, 2) with per-row intrinsics (M, 4 + n_dist)."""
-    x = Xc[:, 0] / Xc[:, 2]
-    y = Xc[:, 1] / Xc[:, 2]
-    k1, k2, p1, p2 = intr[:, 4], intr[:, 5], intr[:, 6], intr[:, 7]
-    k3 = intr[:, 8] if n_dist == 5 else 0.0
-    r2 = x * x + y * y
-    rad = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    return np.stack([intr[:, 0] * xd + intr[:, 2], intr[:, 1] * yd + intr[:, 3]], axis=1)
-
-
-@dataclass
-class _Problem:
-    obj: np.ndarray        # (M, 3) board points of the observations
-    uv: np.ndarray         # (M, 2)
-    cam: np.ndarray        # (M,) camera index
-    fidx: np.ndarray       # (M,) index into the adjusted frames
-    C: int
-    F: int
-    root: int
-    n_dist: int
-    refine: bool
-    free: tuple = ()       # indices of the refined intrinsics (fx fy cx cy k1 k2 p1 p2 [k3])
-
-    def unpack(self, x, intr0):
-        C, F, nf = self.C, self.F, len(self.free)
-        others = [c for c in range(C) if c != self.root]
-        cams = np.zeros((C, 6))
-        cams[others] = x[: 6 * (C - 1)].reshape(-1, 6)
-        o = 6 * (C - 1)
-        intr = intr0
-        if self.refine:
-            intr = np.array(intr0, dtype=np.float64)
-            intr[:, list(self.free)] = x[o: o + C * nf].reshape(C, nf)
-            o += C * nf
-        frames = x[o: o + 6 * F].reshape(F, 6)
-        return cams, intr, frames
-
-    def residuals(self, x, intr0):
-        cams, intr, frames = self.unpack(x, intr0)
-        Rc, Rf = rodrigues_batch(cams[:, :3]), rodrigues_batch(frames[:, :3])
-        Xw = np.einsum("mij,mj->mi", Rf[self.fidx], self.obj) + frames[self.fidx, 3:]
-        Xc = np.einsum("mij,mj->mi", Rc[self.cam], Xw) + cams[self.cam, 3:]
-        return (_project(Xc, intr[self.cam], self.n_dist) - self.uv).ravel()
-
-    def sparsity(self):
-        from scipy.sparse import coo_matrix
-
-        C, F, ni, M = self.C, self.F, len(self.free), len(self.cam)
-        col_of_cam = -np.ones(C, int)
-        others = [c for c in range(C) if c != self.root]
-        col_of_cam[others] = np.arange(len(others)) * 6
-        o_intr = 6 * (C - 1)
-        o_frames = o_intr + (C * ni if self.refine else 0)
-        rows, cols = [], []
-        base = np.arange(M) * 2
-        for r in (0, 1):
-            rr = base + r
-            has = col_of_cam[self.cam] >= 0
-            for j in range(6):
-                rows.append(rr[has])
-                cols.append(col_of_cam[self.cam[has]] + j)
-                rows.append(rr)
-                cols.append(o_frames + self.fidx * 6 + j)
-            if self.refine:
-                for j in range(ni):
-                    rows.append(rr)
-                    cols.append(o_intr + self.cam * ni + j)
-        rows, cols = np.concatenate(rows), np.concatenate(cols)
-        n = o_frames + 6 * F
-        return coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(2 * M, n)).tocsr()
-
-
-def bundle_adjust(prob: _Problem, cams0, intr0, frames0, *, max_nfev: int = 60, f_scale: float = 1.0):
-    """Solve ``prob`` from the start values; returns (cams (C, 6), intr (C, 4+n), frames (F, 6),
-    residuals (M, 2) px).  Robust ``soft_l1`` loss of scale ``f_scale`` px on the residuals."""
-    from scipy.optimize import least_squares
-
-    others = [c for c in range(prob.C) if c != prob.root]
-    parts = [cams0[others].ravel()] + ([intr0[:, list(prob.free)].ravel()] if prob.refine else []) + [frames0.ravel()]
-    x0 = np.concatenate(parts)
-    res = least_squares(prob.residuals, x0, args=(intr0,), jac_sparsity=prob.sparsity(), method="trf",
-                        loss="soft_l1", f_scale=f_scale, x_scale="jac", max_nfev=max_nfev, xtol=1e-10,
-                        ftol=1e-10)
-    cams, intr, frames = prob.unpack(res.x, intr0)
-    return cams, np.array(intr), frames, res.fun.reshape(-1, 2)
-
-
 # ---------------------------------------------------------------------- the entry point
 @dataclass
 class CalibrationResult:
     """What :func:`calibrate` found.  Pixel errors are corner reprojection distances.
 
-    ``per_camera``: name -> {frames_seen, intrinsic_views, intrinsic_rms_px, observations,
-    rejected, median_px, p95_px, rms_px}; ``board_R`` / ``board_t``: board -> world poses
+    ``per_camera``: name -> {frames_seen, intrinsic_views, intrinsic_rms_px, coverage (fraction
+    of the image inside the hull of its corners), observations, rejected, median_px, p95_px,
+    rms_px, focal_sd_frac, centre_sd_mm (one standard deviation from the adjustment's
+    covariance at the measured corner noise, centres relative to camera ``gauge``)};
+    ``warnings``: cameras whose lens is poorly determined; ``board_R`` / ``board_t``: board -> world poses
     (F, 3, 3) / (F, 3) metres of the adjusted ``frames``; ``tree``: (parent, child, shared
     frames) links of the spanning tree.
     """
@@ -542,24 +442,35 @@ class CalibrationResult:
     tree: list
     seconds: float
     board: Board | None = None
+    shared_frames: int = 0
+    warnings: list = field(default_factory=list)
+    gauge: str = ""
+    detections: Detections | None = None
 
     def to_dict(self) -> dict:
         return {"cameras": self.per_camera, "rms_px": self.rms_px, "median_px": self.median_px,
                 "p95_px": self.p95_px, "frames_adjusted": int(len(self.frames)), "world": self.world,
                 "tree": [{"parent": a, "child": b, "shared_frames": n} for a, b, n in self.tree],
                 "seconds": self.seconds, "board": self.board.describe() if self.board else None,
-                "calibration": str(self.path) if self.path else None}
+                "calibration": str(self.path) if self.path else None,
+                "frames_shared": self.shared_frames, "warnings": list(self.warnings),
+                "uncertainty_relative_to": self.gauge}
 
     def summary(self) -> str:
-        lines = [f"calibrated {len(self.rig)} cameras from {len(self.frames)} frames seen by two or more "
-                 f"cameras in {self.seconds:.1f} s; reprojection error median {self.median_px:.3f} px, "
-                 f"95th percentile {self.p95_px:.3f} px, RMS {self.rms_px:.3f} px",
+        lines = [f"calibrated {len(self.rig)} cameras from {len(self.frames)} frames ({self.shared_frames} seen "
+                 f"by two or more cameras) in {self.seconds:.1f} s; reprojection error median "
+                 f"{self.median_px:.3f} px, 95th percentile {self.p95_px:.3f} px, RMS {self.rms_px:.3f} px",
                  f"world frame: {self.world}",
-                 f"{'camera':>10} {'frames':>6} {'f (px)':>9} {'median':>7} {'p95':>7} {'rms':>7} {'dropped':>7}"]
+                 f"{'camera':>10} {'frames':>6} {'cover':>6} {'f (px)':>9} {'+-f %':>6} {'+-centre':>8} "
+                 f"{'median':>7} {'p95':>7} {'rms':>7} {'dropped':>7}"]
         for cam in self.rig:
             s = self.per_camera[cam.name]
-            lines.append(f"{cam.name:>10} {s['frames_seen']:>6} {cam.K[0, 0]:>9.1f} {s['median_px']:>7.3f} "
+            lines.append(f"{cam.name:>10} {s['frames_seen']:>6} {100 * s['coverage']:>5.0f}% {cam.K[0, 0]:>9.1f} "
+                         f"{100 * s['focal_sd_frac']:>6.2f} {s['centre_sd_mm']:>6.1f}mm {s['median_px']:>7.3f} "
                          f"{s['p95_px']:>7.3f} {s['rms_px']:>7.3f} {s['rejected']:>7}")
+        lines.append(f"(+-: one standard deviation from the adjustment at the measured corner noise; centres "
+                     f"relative to camera '{self.gauge}')")
+        lines += ["warning: " + w for w in self.warnings]
         return "\n".join(lines)
 
 
@@ -590,17 +501,21 @@ def _world_transform(board: Board, names, cams_R, cams_t, fr_R, fr_t, frames, *,
 def calibrate(footage_dir, board: Board, out=None, *, report_dir=None, floor_frame: int | None = None,
               origin_corner: int = 0, world_from_camera: str | None = None, step: int = 1,
               refine_intrinsics: bool = True, k3: bool = False, tangential: bool = False,
-              min_corners: int = 6,
-              min_shared: int = 3, max_view_angle_deg: float = 75.0, max_intrinsic_views: int = 30,
-              workers: int = 2, log: Callable[[str], None] | None = None) -> CalibrationResult:
+              min_corners: int = 6, min_shared: int = 3, max_view_angle_deg: float = 75.0,
+              max_intrinsic_views: int = 20, min_coverage: float = MIN_COVERAGE, workers: int = 2,
+              log: Callable[[str], None] | None = None,
+              progress: Callable[[float, str], None] | None = None) -> CalibrationResult:
     """Calibrate the rig filmed in ``footage_dir`` from the ``board`` (stages in the module
     docstring); write ``out`` (calibration.toml) and ``report_dir`` when given.
 
     ``floor_frame`` and ``world_from_camera`` choose the world frame (not both); ``step``
-    uses every step-th frame; ``min_shared`` frames link two cameras.
+    uses every step-th frame; ``min_shared`` frames link two cameras; a camera whose
+    detected corners cover less than ``min_coverage`` of its image gets a warning.
+    ``progress(fraction, message)`` is called along the way (detection is most of it).
     """
     t0 = time.perf_counter()
     say = log or (lambda s: None)
+    tell = progress or (lambda f, m: None)
     if floor_frame is not None and world_from_camera is not None:
         raise CalibrateError("choose one world frame: --floor-frame or --world-from-camera, not both")
     footage = open_footage(footage_dir)
@@ -609,28 +524,85 @@ def calibrate(footage_dir, board: Board, out=None, *, report_dir=None, floor_fra
                              f"{footage.frame_count - 1})")
     if floor_frame is not None and floor_frame % max(1, step):
         raise CalibrateError(f"--floor-frame {floor_frame} is skipped by --step {step}; pick a multiple of the step")
-    names, C = footage.names, len(footage.names)
-    say(f"detecting the board ({board.describe()}) in {footage.frame_count} frames of {C} cameras")
-    det = detect_footage(footage, board, step=step, min_corners=min_corners, workers=workers)
+    say(f"detecting the board ({board.describe()}) in {footage.frame_count} frames of {len(footage.names)} cameras")
+    tell(0.0, "detecting the board")
+    det = detect_footage(footage, board, step=step, min_corners=min_corners, workers=workers,
+                         progress=lambda i, n: tell(0.85 * i / max(n, 1), f"detecting the board: {i}/{n} images"))
     _check_detections(det, footage, board, str(footage.path))
+    tell(0.85, "lenses and bundle adjustment")
+    result = solve_calibration(det, board, floor_frame=floor_frame, origin_corner=origin_corner,
+                               world_from_camera=world_from_camera, refine_intrinsics=refine_intrinsics,
+                               k3=k3, tangential=tangential, min_shared=min_shared,
+                               max_view_angle_deg=max_view_angle_deg, max_intrinsic_views=max_intrinsic_views,
+                               min_coverage=min_coverage, where=[str(s.path) for s in footage.sources], log=log)
+    result.detections = det
+    if out is not None:
+        result.path = write_toml(result.rig, out)
+    if report_dir is not None:
+        from .calibrate_report import write_report
+
+        tell(0.95, "writing the report")
+        result.report_dir = write_report(result, footage, det, report_dir)
+    result.seconds = time.perf_counter() - t0
+    tell(1.0, "calibrated")
+    return result
+
+
+def coverage(det: Detections, k: int) -> float:
+    """Fraction of camera ``k``'s image inside the convex hull of all its detected corners."""
+    import cv2
+
+    uv = det.uv[det.cam == k]
+    if len(uv) < 3:
+        return 0.0
+    w, h = det.sizes[k]
+    return float(cv2.contourArea(cv2.convexHull(uv.astype(np.float32)))) / float(w * h)
+
+
+def _centre_sd_mm(cams, cov, k) -> float:
+    """RMS (over the axes) standard deviation of camera ``k``'s centre from the (rvec, tvec)
+    covariance block, by a numerical Jacobian of c = -R^T t; millimetres."""
+    def centre(p):
+        R = rodrigues_batch(p[:3])[0]
+        return -R.T @ p[3:6]
+    p0, J = cams[k, :6], np.zeros((3, 6))
+    for j in range(6):
+        d = np.zeros(6)
+        d[j] = 1e-6
+        J[:, j] = (centre(p0 + d) - centre(p0 - d)) / 2e-6
+    return float(1000 * np.sqrt(np.trace(J @ cov[:6, :6] @ J.T)))
+
+
+def solve_calibration(det: Detections, board: Board, *, floor_frame: int | None = None, origin_corner: int = 0,
+                      world_from_camera: str | None = None, refine_intrinsics: bool = True, k3: bool = False,
+                      tangential: bool = False, min_shared: int = 3, max_view_angle_deg: float = 75.0,
+                      max_intrinsic_views: int = 20, min_coverage: float = MIN_COVERAGE, where=None,
+                      log: Callable[[str], None] | None = None) -> CalibrationResult:
+    """The rig from board detections (stages 2-5 of the module docstring); ``where``: a
+    label per camera for the error messages (its footage path).  Nothing is written."""
+    t0 = time.perf_counter()
+    say = log or (lambda s: None)
+    names, C = list(det.names), len(det.names)
+    where = list(where) if where is not None else list(names)
 
     # -- intrinsics and board poses per camera
-    intr0, dists, stats, poses, views_all = [], [], {}, [], []
+    intr0, stats, poses, views_all = [], {}, [], []
     for k, name in enumerate(names):
         views = det.views(k)
         views_all.append(views)
         try:
-            K, dist, rms, used = calibrate_intrinsics(board, views, footage.sources[k].size, k3=k3,
+            K, dist, rms, used = calibrate_intrinsics(board, views, det.sizes[k], k3=k3,
                                                       tangential=tangential, max_views=max_intrinsic_views)
         except CalibrateError as exc:
-            raise CalibrateError(f"camera '{name}' ({footage.sources[k].path}): {exc}") from None
+            raise CalibrateError(f"camera '{name}' ({where[k]}): {exc}") from None
         p = _board_poses(board, views, K, dist, max_view_angle_deg)
         if not p:
-            raise CalibrateError(f"camera '{name}' ({footage.sources[k].path}) sees the board only edge-on "
+            raise CalibrateError(f"camera '{name}' ({where[k]}) sees the board only edge-on "
                                  f"(more than {max_view_angle_deg:g} degrees from face-on)")
         poses.append(p)
         intr0.append(np.concatenate([[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], dist]))
-        stats[name] = {"frames_seen": len(views), "intrinsic_views": len(used), "intrinsic_rms_px": rms}
+        stats[name] = {"frames_seen": len(views), "intrinsic_views": len(used), "intrinsic_rms_px": rms,
+                       "coverage": coverage(det, k)}
         say(f"  {name}: board in {len(views)} frames, lens from {len(used)}: f = {K[0, 0]:.1f} px, "
             f"RMS {rms:.3f} px")
     intr0 = np.array(intr0)
@@ -649,12 +621,14 @@ def calibrate(footage_dir, board: Board, out=None, *, report_dir=None, floor_fra
         Rc[b], tc[b] = R_ab @ Rc[a], R_ab @ tc[a] + t_ab
         tree.append((names[a], names[b], len(shared)))
 
-    # -- observations of frames seen by two or more cameras
-    count = {}
+    # -- observations: every view, also those of frames one camera saw (they pin its lens,
+    #    as in its own calibrateCamera, with the frame's board pose free)
+    count: dict = {}
     for p in poses:
         for f in p:
             count[f] = count.get(f, 0) + 1
-    frames = np.array(sorted(f for f, n in count.items() if n >= 2), int)
+    frames = np.array(sorted(count), int)
+    n_shared = sum(1 for n in count.values() if n >= 2)
     fpos = {int(f): i for i, f in enumerate(frames)}
     frames0 = np.zeros((len(frames), 6))
     for i, f in enumerate(frames):
@@ -665,35 +639,38 @@ def calibrate(footage_dir, board: Board, out=None, *, report_dir=None, floor_fra
     obj, uv, cam, fidx = [], [], [], []
     for k in range(C):
         for f in poses[k]:
-            if f in fpos:
-                ids, p = views_all[k][f]
-                obj.append(board.object_points[ids])
-                uv.append(p)
-                cam.append(np.full(len(ids), k))
-                fidx.append(np.full(len(ids), fpos[f]))
+            ids, p = views_all[k][f]
+            obj.append(board.object_points[ids])
+            uv.append(p)
+            cam.append(np.full(len(ids), k))
+            fidx.append(np.full(len(ids), fpos[f]))
     obj, uv, cam, fidx = (np.concatenate(a) for a in (obj, uv, cam, fidx))
     cams0 = np.concatenate([np.array([_rvec(R) for R in Rc]), tc], axis=1)
-    say(f"bundle adjustment: {C} cameras, {len(frames)} frames, {len(cam)} corner observations")
+    say(f"bundle adjustment: {C} cameras, {len(frames)} frames ({n_shared} seen by two or more cameras), "
+        f"{len(cam)} corner observations")
 
     # -- bundle adjustment: poses first, then with the lenses, then without outliers
     prob = _Problem(obj, uv, cam, fidx, C, len(frames), root, n_dist, False)
-    cams_x, _, frames_x, r0 = bundle_adjust(prob, cams0, intr0, frames0, max_nfev=30)
+    cams_x, _, frames_x, r0 = bundle_adjust(prob, cams0, intr0, frames0, max_iter=30)
     # the loss scale follows the corners' accuracy: twice the median residual, 0.25-1 px
     f_scale = float(np.clip(2.0 * np.median(np.linalg.norm(r0, axis=1)), 0.25, 1.0))
     intr = intr0
     keep = np.ones(len(cam), bool)
-    for rnd in range(2):
+    full = _Problem(obj, uv, cam, fidx, C, len(frames), root, n_dist, False)
+    for rnd in range(3):
         prob = _Problem(obj[keep], uv[keep], cam[keep], fidx[keep], C, len(frames), root, n_dist,
                         refine_intrinsics, free)
-        cams_x, intr, frames_x, _ = bundle_adjust(prob, cams_x, intr, frames_x, max_nfev=40, f_scale=f_scale)
-        full = _Problem(obj, uv, cam, fidx, C, len(frames), root, n_dist, False)
-        err = np.linalg.norm(full.residuals(np.concatenate([np.delete(cams_x, root, 0).ravel(),
-                                                            frames_x.ravel()]), intr).reshape(-1, 2), axis=1)
+        info: dict = {}
+        cams_x, intr, frames_x, _ = bundle_adjust(prob, cams_x, intr, frames_x, f_scale=f_scale, info=info,
+                                                  covariance=True)
+        say(f"  bundle adjustment: {info['iterations']} iterations, robust cost {info['cost']:.2f}")
+        err = np.linalg.norm(full.errors(cams_x, intr, frames_x), axis=1)
         new_keep = err <= max(3.0, 4.0 * float(np.median(err)))
-        if rnd == 1 or np.array_equal(new_keep, keep):
+        if np.array_equal(new_keep, keep):
             break
         keep = new_keep
-    keep = err <= max(3.0, 4.0 * float(np.median(err)))
+    cov = info["camera_covariance"]
+    sigma = float(np.sqrt(np.mean(err[keep] ** 2) / 2))  # per-axis pixel noise of the inliers
 
     # -- world frame
     Rc, tc = rodrigues_batch(cams_x[:, :3]), cams_x[:, 3:].copy()
@@ -702,7 +679,7 @@ def calibrate(footage_dir, board: Board, out=None, *, report_dir=None, floor_fra
     if floor_frame is not None:
         if floor_frame in fpos:
             floor_pose = (Rf[fpos[floor_frame]], tf[fpos[floor_frame]])
-        else:  # one camera only: its PnP, whatever the angle
+        else:  # seen only edge-on: the best camera's PnP, whatever the angle
             seen = [k for k in range(C) if floor_frame in views_all[k]]
             if seen:
                 k = max(seen, key=lambda k: len(views_all[k][floor_frame][0]))
@@ -717,28 +694,32 @@ def calibrate(footage_dir, board: Board, out=None, *, report_dir=None, floor_fra
     cameras = []
     for k, name in enumerate(names):
         K = np.array([[intr[k, 0], 0.0, intr[k, 2]], [0.0, intr[k, 1], intr[k, 3]], [0.0, 0.0, 1.0]])
-        cameras.append(Camera(name=name, size=footage.sources[k].size, K=K, dist=intr[k, 4:],
+        cameras.append(Camera(name=name, size=tuple(det.sizes[k]), K=K, dist=intr[k, 4:],
                               R=Rc[k] @ A, t=Rc[k] @ bvec + tc[k]))
     rig = Rig(tuple(cameras))
     board_R = np.einsum("ji,fjk->fik", A, Rf)
     board_t = (tf - bvec) @ A
 
-    # -- statistics
+    # -- statistics, uncertainty (the adjustment's covariance at the measured pixel noise), warnings
+    warnings = []
+    fx_col = 6 + list(free).index(0) if refine_intrinsics and 0 in free else None
     for k, name in enumerate(names):
         e = err[(cam == k) & keep]
-        stats[name].update({"observations": int(e.size), "rejected": int(((cam == k) & ~keep).sum()),
-                            "median_px": float(np.median(e)) if e.size else float("nan"),
-                            "p95_px": float(np.percentile(e, 95)) if e.size else float("nan"),
-                            "rms_px": float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan")})
+        s = stats[name]
+        s.update({"observations": int(e.size), "rejected": int(((cam == k) & ~keep).sum()),
+                  "median_px": float(np.median(e)) if e.size else float("nan"),
+                  "p95_px": float(np.percentile(e, 95)) if e.size else float("nan"),
+                  "rms_px": float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan"),
+                  "focal_sd_frac": (float(sigma * np.sqrt(cov[k, fx_col, fx_col]) / intr[k, 0])
+                                    if fx_col is not None else 0.0),
+                  "centre_sd_mm": sigma * _centre_sd_mm(cams_x, cov[k], k) if k != root else 0.0})
+        if s["coverage"] < min_coverage:
+            warnings.append(f"camera '{name}': the board covered only {100 * s['coverage']:.1f} % of its image "
+                            f"(under {100 * min_coverage:.0f} %): its lens distortion and focal length are "
+                            f"poorly determined (focal length +-{100 * s['focal_sd_frac']:.2f} %, centre "
+                            f"+-{s['centre_sd_mm']:.0f} mm); film the board near this camera's image edges "
+                            f"and corners too")
     e = err[keep]
-    result = CalibrationResult(rig, None, None, stats, float(np.sqrt(np.mean(e ** 2))), float(np.median(e)),
-                               float(np.percentile(e, 95)), frames, board_R, board_t, world, tree,
-                               time.perf_counter() - t0, board)
-    if out is not None:
-        result.path = write_toml(rig, out)
-    if report_dir is not None:
-        from .calibrate_report import write_report
-
-        result.report_dir = write_report(result, footage, det, report_dir)
-    result.seconds = time.perf_counter() - t0
-    return result
+    return CalibrationResult(rig, None, None, stats, float(np.sqrt(np.mean(e ** 2))), float(np.median(e)),
+                             float(np.percentile(e, 95)), frames, board_R, board_t, world, tree,
+                             time.perf_counter() - t0, board, n_shared, warnings, names[root])

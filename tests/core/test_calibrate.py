@@ -14,8 +14,8 @@ import pytest
 from mocap.cli import main
 from mocap.core.board import (Board, board_image, make_board_footage, read_board, save_board,
                               waved_board_poses, write_board)
-from mocap.core.calibrate import (CHARUCO_OFFSET_PX, _link_cameras, _Problem, bundle_adjust,
-                                  calibrate, open_footage, rodrigues_batch)
+from mocap.core.calibrate import (CHARUCO_OFFSET_PX, Detections, _link_cameras, _Problem, bundle_adjust,
+                                  calibrate, open_footage, rodrigues_batch, solve_calibration)
 from mocap.core.calibration import read_toml
 from mocap.core.errors import CalibrateError
 from mocap.core.synthetic import ring_rig
@@ -121,6 +121,95 @@ def test_bundle_adjustment_recovers_a_rig_from_noisy_corners():
     assert np.abs(cams[:, 3:] - cams_true[:, 3:]).max() < 0.005  # metres
 
 
+def _projected_detections(rig, n_frames, noise_px, seed, keep=None):
+    """Detections of the board's corners projected exactly into ``rig`` plus Gaussian noise;
+    ``keep(k, uv)`` may drop views (camera index, (n, 2) pixels)."""
+    rng = np.random.default_rng(seed)
+    Rs, ts = waved_board_poses(BOARD, n_frames, seed=seed)
+    cam, fr, co, uv = [], [], [], []
+    for k, c in enumerate(rig):
+        w, h = c.size
+        for f in range(n_frames):
+            X = BOARD.object_points @ Rs[f].T + ts[f]
+            if (c.R @ Rs[f][:, 2]) @ (c.R @ X.mean(0) + c.t) <= 0 or (c.depth(X) <= 0).any():
+                continue
+            p = c.project(X)
+            ok = (p[:, 0] >= 0) & (p[:, 0] < w) & (p[:, 1] >= 0) & (p[:, 1] < h)
+            if ok.sum() < 6 or (keep is not None and not keep(k, p[ok])):
+                continue
+            ids = np.nonzero(ok)[0]
+            cam.append(np.full(len(ids), k)), fr.append(np.full(len(ids), f)), co.append(ids)
+            uv.append(p[ok] + rng.normal(0, noise_px, (len(ids), 2)))
+    return Detections(list(rig.names), [c.size for c in rig], n_frames, np.concatenate(cam), np.concatenate(fr),
+                      np.concatenate(co), np.concatenate(uv))
+
+
+def test_bundle_adjustment_with_lenses_converges_to_one_minimum():
+    """Refining the lenses with the poses: started from intrinsics 3 % / 8 px off it lands
+    on the same solution as started from the truth (scipy's TRF stopped short of it), and
+    that solution is within a few of its own standard deviations of the truth."""
+    rig = ring_rig(4, seed=3)
+    det = _projected_detections(rig, 40, 0.3, seed=7)
+    good = solve_calibration(det, BOARD, world_from_camera="cam01", max_intrinsic_views=10)
+    # the same problem from a worse start: perturb the corners' lenses through the start
+    # values of the adjustment, by adjusting from a rig whose focal lengths are 3 % off
+    obj, uv, cam, fidx = [], [], [], []
+    fpos = {int(f): i for i, f in enumerate(np.unique(det.frame))}
+    for k in range(len(rig)):
+        for f, (ids, p) in det.views(k).items():
+            obj.append(BOARD.object_points[ids]), uv.append(p)
+            cam.append(np.full(len(ids), k)), fidx.append(np.full(len(ids), fpos[f]))
+    obj, uv, cam, fidx = (np.concatenate(a) for a in (obj, uv, cam, fidx))
+    Rw, tw = rig[0].R, rig[0].t
+    cams_true = np.array([np.r_[cv2.Rodrigues(c.R @ Rw.T)[0].ravel(), c.t - c.R @ Rw.T @ tw] for c in rig])
+    Rs, ts = waved_board_poses(BOARD, 40, seed=7)
+    fr_true = np.array([np.r_[cv2.Rodrigues(Rw @ Rs[f])[0].ravel(), Rw @ ts[f] + tw] for f in fpos])
+    intr_true = np.array([np.r_[c.K[0, 0], c.K[1, 1], c.K[0, 2], c.K[1, 2], c.dist[:4]] for c in rig])
+    start = intr_true * [1.03, 1.03, 1, 1, 0, 0, 0, 0] + [0, 0, 8, -8, 0, 0, 0, 0]
+    prob = _Problem(obj, uv, cam, fidx, 4, len(fpos), 0, 4, True, (0, 1, 2, 3, 4, 5))
+    out = [bundle_adjust(prob, cams_true, x0, fr_true, f_scale=1.0, covariance=True, info=info)
+           for x0, info in ((intr_true, {}), (start, {}))]
+    (c_a, i_a, _, e_a), (c_b, i_b, _, e_b) = out
+    assert np.abs(i_a - i_b).max() < 1e-3 and np.abs(c_a - c_b).max() < 1e-6
+    assert np.sqrt(np.mean(np.sum(e_b ** 2, axis=1))) < 0.45
+    assert np.abs(i_b[:, 0] / intr_true[:, 0] - 1).max() < 0.01
+    for cam_res, c in zip(good.rig, rig):
+        s = good.per_camera[c.name]
+        assert s["focal_sd_frac"] > 0 and abs(cam_res.K[0, 0] / c.K[0, 0] - 1) < 5 * s["focal_sd_frac"]
+
+
+def test_reported_uncertainty_matches_the_scatter():
+    """The focal-length standard deviation the calibration reports is what repeated noisy
+    calibrations of the same rig scatter by (within a factor of two)."""
+    rig = ring_rig(4, seed=3)
+    f_est, sds = [], []
+    for seed in range(8):
+        res = solve_calibration(_projected_detections(rig, 30, 0.5, seed=100 + seed), BOARD,
+                                world_from_camera="cam01", max_intrinsic_views=10)
+        f_est.append([c.K[0, 0] / g.K[0, 0] - 1 for c, g in zip(res.rig, rig)])
+        sds.append([res.per_camera[n]["focal_sd_frac"] for n in rig.names])
+    scatter = np.sqrt(np.mean(np.square(f_est), axis=0))   # around the truth
+    ratio = scatter / np.mean(sds, axis=0)
+    assert np.all((ratio > 0.33) & (ratio < 2.5)), ratio   # 8 draws: the RMS itself scatters by ~25 %
+
+
+def test_a_camera_whose_board_views_cover_little_of_its_image_is_warned_about(tmp_path):
+    rig = ring_rig(4, seed=3)
+    W, H = rig[1].size
+    centre = np.array([W / 2, H / 2])
+
+    def keep(k, uv):  # camera 2 only keeps views near its image centre
+        return k != 1 or np.abs(uv - centre).max(axis=0).max() < 0.22 * W
+    res = solve_calibration(_projected_detections(rig, 60, 0.3, seed=11, keep=keep), BOARD,
+                            max_intrinsic_views=10)
+    cov = {n: res.per_camera[n]["coverage"] for n in rig.names}
+    assert cov["cam02"] < 0.2 and all(cov[n] > 0.25 for n in rig.names if n != "cam02"), cov
+    assert len(res.warnings) == 1 and "cam02" in res.warnings[0] and "distortion" in res.warnings[0]
+    assert "warning: camera 'cam02'" in res.summary()
+    assert res.per_camera["cam02"]["focal_sd_frac"] > max(res.per_camera[n]["focal_sd_frac"]
+                                                          for n in ("cam01", "cam03", "cam04"))
+
+
 def test_separate_camera_groups_are_named():
     pose = (np.eye(3), np.zeros(3), 0.1)
     poses = [{0: pose, 1: pose, 2: pose}, {0: pose, 1: pose, 2: pose}, {7: pose, 8: pose, 9: pose},
@@ -203,7 +292,12 @@ def test_cli_calibrate_and_its_errors(footage, tmp_path, capsys):
     rc = main(["calibrate", str(footage["dir"]), "--board", str(board), "--out", str(out), "--fixed-intrinsics",
                "--world-from-camera", "cam01", "--quiet"])
     assert rc == 0 and out.is_file() and (tmp_path / "calibration_report" / "rig.png").is_file()
-    assert "reprojection error median" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "reprojection error median" in printed and "+-f %" in printed
+    rc = main(["calibrate", str(footage["dir"]), "--board", str(board), "--out", str(out),
+               "--world-from-camera", "cam01", "--quiet", "--min-coverage", "0.99"])
+    printed = capsys.readouterr().out
+    assert rc == 0 and printed.count("warning: camera") == len(footage["rig"]) and "poorly determined" in printed
     rc = main(["calibrate", str(footage["dir"]), "--board", str(tmp_path / "nope.toml"), "--out", str(out)])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and err.startswith("mocap: error: ") and "nope.toml" in err and "\n" not in err
