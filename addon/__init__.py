@@ -10,6 +10,7 @@ Modules, each a thin writer over ``core``:
 * :mod:`.headless`   -- ``mocap bake`` for ``blender -b`` and the ``bpy`` module
 * :mod:`.preview`    -- Workbench render of a camera's view over its footage
 * :mod:`.operators`, :mod:`.panels` -- the "Mocap" sidebar tab
+* :mod:`.calibrate_ops` -- Calibrate Rig (board footage -> calibration.toml + cameras)
 * :mod:`.handlers`   -- scene resolution follows the active imported camera
 
 The Acquire Model and Track buttons are not here yet: they call stages (acquisition,
@@ -26,9 +27,10 @@ def register():
     # parser) does not pay for importing bpy.
     import bpy
 
-    from . import handlers, operators, panels, properties, retarget_ops
+    from . import calibrate_ops, handlers, operators, panels, properties, retarget_ops
 
-    classes = properties.CLASSES + operators.CLASSES + retarget_ops.CLASSES + panels.CLASSES
+    classes = (properties.CLASSES + operators.CLASSES + retarget_ops.CLASSES + calibrate_ops.CLASSES
+               + panels.CLASSES)
     for cls in classes:
         bpy.utils.register_class(cls)
     _state["classes"] = classes

@@ -38,6 +38,13 @@ class MOCAP_PT_main(bpy.types.Panel):
                 op.camera = obj.name
 
         box = layout.box()
+        box.label(text="Calibration", icon='OUTLINER_OB_CAMERA')
+        box.prop(s, "calib_footage_dir")
+        box.prop(s, "calib_board")
+        box.prop(s, "calib_floor_frame")
+        box.operator("mocap.calibrate", icon='CAMERA_DATA')
+
+        box = layout.box()
         box.label(text="Body Model", icon='ARMATURE_DATA')
         box.prop(s, "model_path")
         sub = box.column()

@@ -52,6 +52,17 @@ class MOCAP_PG_settings(bpy.types.PropertyGroup):
         items=(('Y', "Y Up", "The usual BVH convention (MotionBuilder, most retargeters)"),
                ('Z', "Z Up", "Blender's axes, as Blender's own BVH exporter writes them")),
         description="Up axis of the BVH file")
+    calib_footage_dir: StringProperty(
+        name="Board Footage", subtype='DIR_PATH',
+        description="Synchronised footage of a ChArUco board waved through the volume: "
+                    "videos/<camera>.mp4 or images/<camera>/ (Calibrate Rig)")
+    calib_board: StringProperty(
+        name="Board File", subtype='FILE_PATH',
+        description="The board's board.toml (mocap calibrate --make-board writes one with its printable PNG)")
+    calib_floor_frame: IntProperty(
+        name="Floor Frame", default=0, min=-1,
+        description="Footage frame in which the board lies on the floor, printed side up: the world "
+                    "origin (its first inner corner), Z up; -1: the first camera's frame")
     mesh_detail: IntProperty(
         name="Mesh Detail", default=24, min=6, max=64,
         description="Vertices around each super-quadric")

@@ -14,21 +14,36 @@ user's would be.  Figures (648x484, 300 frames; ``_1080p``: 1920x1080, 100 frame
   ``..._world_...``: worst camera in the world frame taken from the floor frame, as users
   get it (adds the error of that one board pose, seen at grazing angles).
 * ``calib_focal_error_frac``: worst |fx / fx_true - 1|; ``calib_principal_error_px``.
-* ``calib_seconds``: the whole ``calibrate`` call (reading, detection, lenses, bundle
-  adjustment, writing; no report), 8 cameras x 300 frames.
+* ``calib_centre_sd_mm``, ``calib_focal_sd_frac``: the worst camera's one-sigma
+  uncertainty that the calibration itself reports (the adjustment's covariance at the
+  measured corner noise; centres relative to the gauge camera): the errors should be of
+  this size, and no unbiased method can do much better on the same corners.
+* ``calib_coverage_min``: the smallest fraction of a camera's image covered by corners,
+  ``calib_coverage_warnings``: cameras the calibration warns about.
+* ``calib_seconds_8x300``: the whole ``calibrate`` call at 648x484 (reading, detection,
+  lenses, bundle adjustment, writing; no report), 8 cameras x 300 frames.
+* ``..._noise1px``: the same detections with Gaussian noise of 1 px on each corner
+  coordinate added (the issue's noise level; rendering alone gives about 0.1 px median with
+  a tail at oblique and small views).
+* ``calib_centre_error_vs_aniposelib`` (``_1080p``): our worst centre error / aniposelib's
+  on the same detected corners (``aniposelib==0.8.0`` with its defaults, in its own venv
+  ``build/venv-anipose``, made on first use: it brings opencv-contrib-python, which would
+  replace the project's opencv-python-headless; worker ``calib_aniposelib_worker.py``);
+  ``calib_aniposelib_centre_error_mm`` etc. are its own figures.  Skipped, with the
+  reason printed, where that venv cannot be installed.
+* ``calib_track_mpjpe_delta_mm``: a 30-frame synthetic walk (the sample take's rig)
+  tracked with the true model twice, once with the true calibration and once with the one
+  recovered here at 648x484 (floor-frame world): |MPJPE difference|;
+  ``calib_track_joint_shift_mm``: mean distance between the two runs' joints.
 
-The corner noise is what rendering gives (measured, not set): about 0.1 px median with a
-tail at oblique views, not the 1 px of the issue's wording.
-
-Peer: ``aniposelib`` 0.8.0 is not compared.  ``pip install --dry-run aniposelib`` in this
-venv would install ``opencv-contrib-python`` over our ``opencv-python-headless`` (both
-own the ``cv2`` package; 4.11.0.86 with numpy pinned, 5.1 and numpy 2.4 without), plus
-jax and numba; the project keeps numpy 1.26 / opencv-headless 4.11, so the comparison
-``calib_centre_error_vs_aniposelib`` is skipped.
+``--quick``: 80 / 30 frames, no aniposelib, no tracking.  Reports under ``out/calibrate/``.
 """
 from __future__ import annotations
 
+import dataclasses
+import json
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -41,17 +56,25 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from mocap.core.board import Board, make_board_footage  # noqa: E402
-from mocap.core.calibrate import calibrate  # noqa: E402
+from mocap.core.calibrate import calibrate, solve_calibration  # noqa: E402
+from mocap.core.camera import Camera, Rig  # noqa: E402
 from mocap.core.synthetic import ring_rig  # noqa: E402
+
+OUT = ROOT / "out" / "calibrate"
+VENV = ROOT / "build" / "venv-anipose"
+REQUIREMENT = "aniposelib==0.8.0"
+STAMP = VENV / ".mocap-anipose-installed"
+WORKER = ROOT / "benchmarks" / "calib_aniposelib_worker.py"
+SCORER = ROOT.parent / "shared" / "tools" / "score_joints.py"
 
 
 def _angle(Ra, Rb) -> float:
     return float(np.degrees(np.arccos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1, 1))))
 
 
-def score(res, truth) -> dict:
+def score(rig: Rig, truth: Rig) -> dict:
     """Errors of a calibrated rig against the true one (worst camera)."""
-    P, Q = res.rig.centers, truth.centers
+    P, Q = rig.centers, truth.centers
     Pm, Qm = P.mean(0), Q.mean(0)
     U, _, Vt = np.linalg.svd((P - Pm).T @ (Q - Qm))
     D = np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))])
@@ -60,15 +83,124 @@ def score(res, truth) -> dict:
     return {
         "centre_error_mm": float(1000 * np.linalg.norm(Pa - Q, axis=1).max()),
         "centre_error_world_mm": float(1000 * np.linalg.norm(P - Q, axis=1).max()),
-        "rotation_error_deg": max(_angle(c.R @ Ra.T, g.R) for c, g in zip(res.rig, truth)),
-        "rotation_error_world_deg": max(_angle(c.R, g.R) for c, g in zip(res.rig, truth)),
-        "focal_error_frac": max(abs(c.K[0, 0] / g.K[0, 0] - 1) for c, g in zip(res.rig, truth)),
-        "principal_error_px": max(float(np.linalg.norm(c.K[:2, 2] - g.K[:2, 2])) for c, g in zip(res.rig, truth)),
-        "reproj_rms_px": res.rms_px, "reproj_median_px": res.median_px, "seconds": res.seconds,
+        "rotation_error_deg": max(_angle(c.R @ Ra.T, g.R) for c, g in zip(rig, truth)),
+        "rotation_error_world_deg": max(_angle(c.R, g.R) for c, g in zip(rig, truth)),
+        "focal_error_frac": max(abs(c.K[0, 0] / g.K[0, 0] - 1) for c, g in zip(rig, truth)),
+        "principal_error_px": max(float(np.linalg.norm(c.K[:2, 2] - g.K[:2, 2])) for c, g in zip(rig, truth)),
     }
 
 
-def one(size, n_frames, tmp: Path, report=None) -> dict:
+def figures_of(res, truth) -> dict:
+    out = score(res.rig, truth)
+    cams = res.per_camera.values()
+    out.update({"reproj_rms_px": res.rms_px, "reproj_median_px": res.median_px,
+                "centre_sd_mm": max(s["centre_sd_mm"] for s in cams),
+                "focal_sd_frac": max(s["focal_sd_frac"] for s in cams),
+                "coverage_min": min(s["coverage"] for s in cams),
+                "coverage_warnings": len(res.warnings)})
+    return out
+
+
+def with_noise(det, sigma_px: float, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    return dataclasses.replace(det, uv=det.uv + rng.normal(0.0, sigma_px, det.uv.shape))
+
+
+# ---------------------------------------------------------------------- aniposelib
+def ensure_venv() -> tuple[Path | None, str]:
+    """aniposelib's venv python (installed now if it has no stamp), or (None, reason)."""
+    py = VENV / "bin" / "python"
+    if STAMP.is_file() and STAMP.read_text().strip() == REQUIREMENT and py.exists():
+        return py, ""
+    OUT.mkdir(parents=True, exist_ok=True)
+    log = OUT / "anipose_venv_install.log"
+    print(f"   making {VENV.relative_to(ROOT)} ({REQUIREMENT}; log {log.relative_to(ROOT)}) ...", flush=True)
+    shutil.rmtree(VENV, ignore_errors=True)
+    with open(log, "w") as f:
+        for cmd in ([sys.executable, "-m", "venv", str(VENV)],
+                    [str(py), "-m", "pip", "install", "--disable-pip-version-check", REQUIREMENT],
+                    [str(py), "-c", "import aniposelib.cameras, cv2.aruco; print(cv2.__version__)"]):
+            f.write("$ " + " ".join(cmd) + "\n")
+            f.flush()
+            if subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT).returncode != 0:
+                return None, f"cannot install {REQUIREMENT} in {VENV.relative_to(ROOT)} (see {log})"
+    STAMP.write_text(REQUIREMENT + "\n")
+    return py, ""
+
+
+def aniposelib_rig(py: Path, det, board: Board, tmp: Path) -> tuple[Rig, float]:
+    """aniposelib's calibration of the same detections (its own world frame: camera 1)."""
+    import cv2
+
+    rows = [[{"frame": f, "ids": ids.tolist(), "uv": uv.tolist()} for f, (ids, uv) in det.views(k).items()]
+            for k in range(len(det.names))]
+    spec = {"names": list(det.names), "sizes": [list(s) for s in det.sizes], "rows": rows,
+            "board": {"squares_x": board.squares_x, "squares_y": board.squares_y, "square_m": board.square_m,
+                      "marker_m": board.marker_m, "marker_bits": int(board.dictionary.split("_")[1][0]),
+                      "dict_size": int(board.dictionary.split("_")[2])}}
+    src, dst = tmp / "anipose_in.json", tmp / "anipose_out.json"
+    src.write_text(json.dumps(spec))
+    r = subprocess.run([str(py), str(WORKER), str(src), str(dst)], capture_output=True, text=True)
+    if r.returncode != 0:
+        raise RuntimeError(f"aniposelib worker failed: {r.stderr.strip().splitlines()[-1:]}")
+    got = json.loads(dst.read_text())
+    cams = []
+    for c, size in zip(got["cameras"], det.sizes):
+        R = cv2.Rodrigues(np.array(c["rvec"], float))[0]
+        dist = np.array(c["dist"], float)
+        cams.append(Camera(name=c["name"], size=tuple(size), K=np.array(c["matrix"], float),
+                           dist=dist[:5] if np.any(dist[4:]) else dist[:4], R=R, t=np.array(c["tvec"], float)))
+    return Rig(tuple(cams)), float(got["seconds"])
+
+
+# ---------------------------------------------------------------------- tracking
+def track_delta(calibrated: Rig, tmp: Path, frames: int = 30) -> dict:
+    """A synthetic walk tracked with the true and with the recovered calibration."""
+    from mocap.core.body_model import BodyModel, Pose
+    from mocap.core.calibration import write_toml
+    from mocap.core.config import load_config
+    from mocap.core.joints_io import write_joints_csv
+    from mocap.core.pipeline import prepare_take
+    from mocap.core.synthetic import TakeSpec, make_take
+    from mocap.core.tracking import TrackingConfig, track
+
+    take = tmp / "walk"
+    make_take(take, TakeSpec(frames=frames, motion="walk"))
+    model = BodyModel.load_json(take / "ground_truth" / "model.json")
+    first = Pose.from_dict(json.loads((take / "ground_truth" / "poses.json").read_text())["poses"][0])
+    truth_toml = take / "calibration.toml"
+    kept = tmp / "true_calibration.toml"
+    shutil.copy(truth_toml, kept)
+    config = load_config()
+    scores, joints = {}, {}
+    for name in ("true", "recovered"):
+        if name == "recovered":
+            write_toml(calibrated, truth_toml)
+        else:
+            shutil.copy(kept, truth_toml)
+        prep = prepare_take(take, config)
+        try:
+            res = track(prep, model, TrackingConfig(), initial_pose=first)
+        finally:
+            prep.take.close()
+        csv = tmp / f"joints_{name}.csv"
+        write_joints_csv(csv, res.frames, res.joints)
+        js = csv.with_suffix(".json")
+        subprocess.run([sys.executable, str(SCORER), str(csv), str(take), "--json", str(js)], check=True,
+                       capture_output=True)
+        scores[name] = json.loads(js.read_text())["mpjpe_mm"]
+        joints[name] = np.asarray(res.joints)
+    shutil.copy(kept, truth_toml)
+    print(f"   tracked walk ({frames} frames): MPJPE {scores['true']:.1f} mm with the true calibration, "
+          f"{scores['recovered']:.1f} mm with the recovered one", flush=True)
+    return {"calib_track_mpjpe_true_mm": scores["true"], "calib_track_mpjpe_recovered_mm": scores["recovered"],
+            "calib_track_mpjpe_delta_mm": abs(scores["recovered"] - scores["true"]),
+            "calib_track_joint_shift_mm": float(1000 * np.linalg.norm(joints["recovered"] - joints["true"],
+                                                                         axis=2).mean())}
+
+
+# ---------------------------------------------------------------------- the benchmark
+def one(size, n_frames, tmp: Path, suffix: str, py, report=None) -> tuple[dict, Rig]:
     board = Board()
     rig = ring_rig(8, size=size)
     d = tmp / f"board_{size[0]}x{size[1]}"
@@ -76,33 +208,61 @@ def one(size, n_frames, tmp: Path, report=None) -> dict:
     t0 = time.perf_counter()
     res = calibrate(d, board, d / "calibration.toml", floor_frame=0)
     seconds = time.perf_counter() - t0
+    print(res.summary(), flush=True)
     if report is not None:
+        from mocap.core.calibrate import open_footage
         from mocap.core.calibrate_report import write_report
-        from mocap.core.calibrate import detect_footage, open_footage
 
-        foot = open_footage(d)
-        write_report(res, foot, detect_footage(foot, board, step=max(1, n_frames // 20)), report)
-    out = score(res, rig)
-    out["seconds"] = seconds
-    print(res.summary())
-    return out
+        write_report(res, open_footage(d), res.detections, report)
+    out = {f"calib_{k}{suffix}": v for k, v in figures_of(res, rig).items()}
+    out[f"calib_seconds{suffix}"] = seconds
+    if size == (648, 484) and n_frames == 300:
+        out["calib_seconds_8x300"] = seconds
+    noisy = solve_calibration(with_noise(res.detections, 1.0), board, floor_frame=0)
+    for k, v in figures_of(noisy, rig).items():
+        out[f"calib_{k}_noise1px{suffix}"] = v
+    print(f"   with 1 px corner noise: worst centre {out[f'calib_centre_error_mm_noise1px{suffix}']:.1f} mm "
+          f"(its own +-{out[f'calib_centre_sd_mm_noise1px{suffix}']:.1f} mm), focal "
+          f"{100 * out[f'calib_focal_error_frac_noise1px{suffix}']:.2f} %", flush=True)
+    if py is not None:
+        try:
+            arig, secs = aniposelib_rig(py, res.detections, board, tmp)
+        except (RuntimeError, OSError, ValueError, KeyError) as exc:
+            print(f"   aniposelib: {exc}", flush=True)
+        else:
+            theirs = score(arig, rig)
+            for k, v in theirs.items():
+                if "world" not in k:
+                    out[f"calib_aniposelib_{k}{suffix}"] = v
+            out[f"calib_aniposelib_seconds{suffix}"] = secs
+            out[f"calib_centre_error_vs_aniposelib{suffix}"] = (out[f"calib_centre_error_mm{suffix}"]
+                                                                 / theirs["centre_error_mm"])
+            print(f"   aniposelib on the same corners: worst centre {theirs['centre_error_mm']:.1f} mm, rotation "
+                  f"{theirs['rotation_error_deg']:.3f} deg, focal {100 * theirs['focal_error_frac']:.2f} % "
+                  f"({secs:.0f} s)", flush=True)
+    return out, res.rig
 
 
 def run(quick: bool = False) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="bench-calibrate-"))
-    figures = {}
+    figures: dict = {}
+    py = None
+    if not quick:
+        py, why = ensure_venv()
+        if py is None:
+            print(f"   calib_centre_error_vs_aniposelib: skipped ({why})", flush=True)
     try:
+        rigs = {}
         for size, frames, suffix in (((648, 484), 80 if quick else 300, ""),
                                      ((1920, 1080), 30 if quick else 100, "_1080p")):
-            s = one(size, frames, tmp, report=ROOT / "out" / "calibrate" / f"report{suffix or '_648'}")
-            for k, v in s.items():
-                figures[f"calib_{k}{suffix}"] = v
+            f, rigs[suffix] = one(size, frames, tmp, suffix, py, report=OUT / f"report{suffix or '_648'}")
+            figures.update(f)
+        if not quick and SCORER.is_file():
+            figures.update(track_delta(rigs[""], tmp))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    print("calib_centre_error_vs_aniposelib: skipped (aniposelib would replace opencv-python-headless "
-          "with opencv-contrib-python; see the module docstring)")
     return figures
 
 
 if __name__ == "__main__":
-    print(run(quick="--quick" in sys.argv))
+    print(json.dumps(run(quick="--quick" in sys.argv), indent=1))
