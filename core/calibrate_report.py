@@ -7,6 +7,10 @@
     The cameras (centres, viewing directions) and the adjusted board poses (outlines),
     world metres, from above (X-Y) and from the side (X-Z): a wrong scale, a mirrored
     camera or a floor at an angle shows at a glance.
+``coverage.png``
+    Per camera, every detected corner of the take in its image frame and their convex hull
+    with the fraction of the image it covers; cameras the calibration warns about (less
+    than ``min_coverage``: distortion poorly determined) are titled in red.
 ``detections/<camera>_<frame>.png``
     A few frames per camera with the detected corners (green) and the corners reprojected
     through the calibration (red crosses): the two should coincide.
@@ -28,6 +32,7 @@ def write_report(result, footage, det, out_dir, *, frames_per_camera: int = 2) -
     (out / "summary.json").write_text(json.dumps(result.to_dict(), indent=1), encoding="utf-8")
     (out / "summary.txt").write_text(result.summary() + "\n", encoding="utf-8")
     _rig_picture(result, out / "rig.png")
+    _coverage_picture(result, det, out / "coverage.png")
     _detection_pictures(result, footage, det, out / "detections", frames_per_camera)
     return out
 
@@ -64,6 +69,46 @@ def _rig_picture(result, path: Path) -> None:
                  fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _coverage_picture(result, det, path: Path) -> None:
+    import cv2
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    C = len(det.names)
+    cols = min(4, C)
+    rows = (C + cols - 1) // cols
+    fig, axs = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.0 * rows), squeeze=False)
+    warned = {w.split("'")[1] for w in result.warnings if "'" in w}
+    for k, name in enumerate(det.names):
+        ax = axs[k // cols][k % cols]
+        w, h = det.sizes[k]
+        uv = det.uv[det.cam == k]
+        ax.add_patch(plt.Rectangle((0, 0), w, h, fill=False, color="0.3", lw=1))
+        if len(uv):
+            ax.scatter(uv[:, 0], uv[:, 1], s=0.5, color="C0", alpha=0.4, rasterized=True)
+        if len(uv) >= 3:
+            hull = cv2.convexHull(uv.astype(np.float32)).reshape(-1, 2)
+            hull = np.vstack([hull, hull[:1]])
+            ax.plot(hull[:, 0], hull[:, 1], color="C1", lw=1)
+        cover = result.per_camera.get(name, {}).get("coverage", float("nan"))
+        ax.set_title(f"{name}: {100 * cover:.0f} % covered", fontsize=9,
+                     color="red" if name in warned else "black")
+        ax.set_xlim(0, w)
+        ax.set_ylim(h, 0)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+    for k in range(C, rows * cols):
+        axs[k // cols][k % cols].axis("off")
+    fig.suptitle("detected corners over the take (hull in orange); cover the whole image, corners included",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
     plt.close(fig)
 
 
