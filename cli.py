@@ -110,7 +110,8 @@ def cmd_calibrate(args) -> int:
                     floor_frame=args.floor_frame, origin_corner=args.origin_corner,
                     world_from_camera=args.world_from_camera, step=args.step,
                     refine_intrinsics=not args.fixed_intrinsics, k3=args.k3, tangential=args.tangential,
-                    min_coverage=args.min_coverage, log=None if args.quiet else print)
+                    min_coverage=args.min_coverage, principal_sd=args.principal_prior,
+                    log=None if args.quiet else print)
     print(res.summary())
     print(f"wrote {res.path} and the report {res.report_dir}/ (summary.json, rig.png, detections/)")
     return 0
@@ -224,6 +225,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--min-coverage", type=float, default=0.25, metavar="F",
                    help="warn about a camera whose board corners cover less than this fraction of its image "
                         "(its distortion is poorly determined; default 0.25)")
+    p.add_argument("--principal-prior", type=float, metavar="F",
+                   help="hold each principal point near its image centre, with a standard deviation of F "
+                        "times the image diagonal (e.g. 0.01; for footage that covers the images poorly)")
     p.add_argument("--make-board", metavar="BOARD_TOML", help="write a printable board (PNG and PDF) for this board file to --out")
     p.add_argument("--dpi", type=int, default=300, help="resolution of --make-board (default 300)")
     p.add_argument("--quiet", action="store_true")

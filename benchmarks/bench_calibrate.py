@@ -25,8 +25,8 @@ user's would be.  Figures (648x484, 300 frames; ``_1080p``: 1920x1080, 100 frame
 * ``..._noise1px``: the same detections with Gaussian noise of 1 px on each corner
   coordinate added (the issue's noise level; rendering alone gives about 0.1 px median with
   a tail at oblique and small views).
-* ``calib_centre_error_vs_aniposelib`` (``_1080p``): our worst centre error / aniposelib's
-  on the same detected corners (``aniposelib==0.8.0`` with its defaults, in its own venv
+* ``calib_centre_error_vs_aniposelib`` (``_1080p``, ``_noise1px``): our worst centre error /
+  aniposelib's on the same detected corners (``aniposelib==0.8.0`` with its defaults, in its own venv
   ``build/venv-anipose``, made on first use: it brings opencv-contrib-python, which would
   replace the project's opencv-python-headless; worker ``calib_aniposelib_worker.py``);
   ``calib_aniposelib_centre_error_mm`` etc. are its own figures.  Skipped, with the
@@ -218,28 +218,29 @@ def one(size, n_frames, tmp: Path, suffix: str, py, report=None) -> tuple[dict, 
     out[f"calib_seconds{suffix}"] = seconds
     if size == (648, 484) and n_frames == 300:
         out["calib_seconds_8x300"] = seconds
-    noisy = solve_calibration(with_noise(res.detections, 1.0), board, floor_frame=0)
+    det_noisy = with_noise(res.detections, 1.0)
+    noisy = solve_calibration(det_noisy, board, floor_frame=0)
     for k, v in figures_of(noisy, rig).items():
         out[f"calib_{k}_noise1px{suffix}"] = v
     print(f"   with 1 px corner noise: worst centre {out[f'calib_centre_error_mm_noise1px{suffix}']:.1f} mm "
           f"(its own +-{out[f'calib_centre_sd_mm_noise1px{suffix}']:.1f} mm), focal "
           f"{100 * out[f'calib_focal_error_frac_noise1px{suffix}']:.2f} %", flush=True)
-    if py is not None:
+    for det, tag in ((res.detections, ""), (det_noisy, "_noise1px")) if py is not None else ():
         try:
-            arig, secs = aniposelib_rig(py, res.detections, board, tmp)
+            arig, secs = aniposelib_rig(py, det, board, tmp)
         except (RuntimeError, OSError, ValueError, KeyError) as exc:
             print(f"   aniposelib: {exc}", flush=True)
-        else:
-            theirs = score(arig, rig)
-            for k, v in theirs.items():
-                if "world" not in k:
-                    out[f"calib_aniposelib_{k}{suffix}"] = v
-            out[f"calib_aniposelib_seconds{suffix}"] = secs
-            out[f"calib_centre_error_vs_aniposelib{suffix}"] = (out[f"calib_centre_error_mm{suffix}"]
-                                                                 / theirs["centre_error_mm"])
-            print(f"   aniposelib on the same corners: worst centre {theirs['centre_error_mm']:.1f} mm, rotation "
-                  f"{theirs['rotation_error_deg']:.3f} deg, focal {100 * theirs['focal_error_frac']:.2f} % "
-                  f"({secs:.0f} s)", flush=True)
+            continue
+        theirs = score(arig, rig)
+        for k, v in theirs.items():
+            if "world" not in k:
+                out[f"calib_aniposelib_{k}{tag}{suffix}"] = v
+        out[f"calib_aniposelib_seconds{tag}{suffix}"] = secs
+        out[f"calib_centre_error_vs_aniposelib{tag}{suffix}"] = (out[f"calib_centre_error_mm{tag}{suffix}"]
+                                                                  / theirs["centre_error_mm"])
+        print(f"   aniposelib on the same corners{' + 1 px noise' if tag else ''}: worst centre "
+              f"{theirs['centre_error_mm']:.1f} mm, rotation {theirs['rotation_error_deg']:.3f} deg, focal "
+              f"{100 * theirs['focal_error_frac']:.2f} % ({secs:.0f} s)", flush=True)
     return out, res.rig
 
 

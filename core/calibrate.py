@@ -19,20 +19,26 @@ gives the Pose2Sim / anipose ``calibration.toml`` the rest of the pipeline reads
    spanning tree from the best-linked camera chains robustly averaged relative poses
    (chordal rotation mean and median translation over the shared frames, 5-degree
    outliers dropped).
-4. **Bundle adjustment** (:func:`bundle_adjust`): every frame in which two or more
-   cameras see the board; parameters: each camera's rvec, tvec (the first camera of the
-   tree is the gauge, fixed), optionally its intrinsics (fx fy cx cy + distortion), and
-   each frame's board pose.  ``scipy.optimize.least_squares`` (TRF, sparse Jacobian
-   pattern, ``soft_l1`` loss whose scale is twice the first pass's median residual,
-   0.25-1 px), residuals of all observations at once;
-   observations off by more than max(3 px, 4 x median) are dropped and it runs again.
+4. **Bundle adjustment** (:func:`~.calibrate_ba.bundle_adjust`): every view (a frame one
+   camera saw pins that camera's lens, as in its own ``calibrateCamera``; frames two or
+   more cameras saw link them); parameters: each camera's rvec, tvec (the best-linked
+   camera is the gauge, fixed), optionally its intrinsics (fx fy cx cy + distortion), and
+   each frame's board pose.  Sparse Levenberg-Marquardt with the frames eliminated
+   (Schur complement, exact reduced solve), ``soft_l1`` loss whose scale is twice the
+   first pass's median residual, 0.25-1 px; observations off by more than max(3 px,
+   4 x median) are dropped and it runs again.  Optionally (``principal_sd``) a Gaussian
+   prior holds the principal point near the image centre.  The covariance of the
+   solution at the measured corner noise gives each camera's focal-length and centre
+   standard deviations, and a camera whose corners cover less than ``min_coverage`` of
+   its image (convex hull) gets a warning: its distortion is poorly determined.
 5. **World frame**: ``floor_frame=N`` (a frame in which the board lies on the floor,
    printed side up): origin at inner corner ``origin_corner``, X along the board's x,
    Y = -board y, Z up, metres (the board's own scale).  Else ``world_from_camera=NAME``:
    that camera's frame (OpenCV axes), the first camera by default.
 6. **Writing**: :func:`~.calibration.write_toml`, and a report folder: ``summary.json`` /
    ``summary.txt`` (reprojection error per camera: median, 95th percentile, RMS, in
-   pixels), ``rig.png`` (the rig from above and from the side with the board poses) and
+   pixels; coverage, uncertainty, warnings), ``rig.png`` (the rig from above and from the
+   side with the board poses), ``coverage.png`` (where in each image corners were seen) and
    ``detections/`` (a few frames with detected corners in green and the calibrated
    reprojection in red).
 
@@ -502,7 +508,8 @@ def calibrate(footage_dir, board: Board, out=None, *, report_dir=None, floor_fra
               origin_corner: int = 0, world_from_camera: str | None = None, step: int = 1,
               refine_intrinsics: bool = True, k3: bool = False, tangential: bool = False,
               min_corners: int = 6, min_shared: int = 3, max_view_angle_deg: float = 75.0,
-              max_intrinsic_views: int = 20, min_coverage: float = MIN_COVERAGE, workers: int = 2,
+              max_intrinsic_views: int = 20, min_coverage: float = MIN_COVERAGE,
+              principal_sd: float | None = None, workers: int = 2,
               log: Callable[[str], None] | None = None,
               progress: Callable[[float, str], None] | None = None) -> CalibrationResult:
     """Calibrate the rig filmed in ``footage_dir`` from the ``board`` (stages in the module
@@ -510,7 +517,9 @@ def calibrate(footage_dir, board: Board, out=None, *, report_dir=None, floor_fra
 
     ``floor_frame`` and ``world_from_camera`` choose the world frame (not both); ``step``
     uses every step-th frame; ``min_shared`` frames link two cameras; a camera whose
-    detected corners cover less than ``min_coverage`` of its image gets a warning.
+    detected corners cover less than ``min_coverage`` of its image gets a warning;
+    ``principal_sd`` (a fraction of the image diagonal) holds each principal point near the
+    image centre with that standard deviation (off by default).
     ``progress(fraction, message)`` is called along the way (detection is most of it).
     """
     t0 = time.perf_counter()
@@ -534,7 +543,8 @@ def calibrate(footage_dir, board: Board, out=None, *, report_dir=None, floor_fra
                                world_from_camera=world_from_camera, refine_intrinsics=refine_intrinsics,
                                k3=k3, tangential=tangential, min_shared=min_shared,
                                max_view_angle_deg=max_view_angle_deg, max_intrinsic_views=max_intrinsic_views,
-                               min_coverage=min_coverage, where=[str(s.path) for s in footage.sources], log=log)
+                               min_coverage=min_coverage, principal_sd=principal_sd,
+                               where=[str(s.path) for s in footage.sources], log=log)
     result.detections = det
     if out is not None:
         result.path = write_toml(result.rig, out)
@@ -576,8 +586,8 @@ def _centre_sd_mm(cams, cov, k) -> float:
 def solve_calibration(det: Detections, board: Board, *, floor_frame: int | None = None, origin_corner: int = 0,
                       world_from_camera: str | None = None, refine_intrinsics: bool = True, k3: bool = False,
                       tangential: bool = False, min_shared: int = 3, max_view_angle_deg: float = 75.0,
-                      max_intrinsic_views: int = 20, min_coverage: float = MIN_COVERAGE, where=None,
-                      log: Callable[[str], None] | None = None) -> CalibrationResult:
+                      max_intrinsic_views: int = 20, min_coverage: float = MIN_COVERAGE,
+                      principal_sd: float | None = None, where=None, log: Callable[[str], None] | None = None) -> CalibrationResult:
     """The rig from board detections (stages 2-5 of the module docstring); ``where``: a
     label per camera for the error messages (its footage path).  Nothing is written."""
     t0 = time.perf_counter()
@@ -608,6 +618,13 @@ def solve_calibration(det: Detections, board: Board, *, floor_frame: int | None 
     intr0 = np.array(intr0)
     n_dist = intr0.shape[1] - 4
     free = tuple(i for i in range(4 + n_dist) if tangential or i not in (6, 7))
+    prior = None
+    if principal_sd is not None and principal_sd > 0:  # the principal point near the image centre
+        p_val, p_sd = np.zeros_like(intr0), np.full_like(intr0, np.inf)
+        for k, (w, h) in enumerate(det.sizes):
+            p_val[k, 2:4] = ((w - 1) / 2, (h - 1) / 2)
+            p_sd[k, 2:4] = principal_sd * np.hypot(w, h)
+        prior = (p_val, p_sd)
 
     # -- initial extrinsics along the spanning tree (root camera frame)
     root, order, parent, W = _link_cameras(names, poses, min_shared)
@@ -662,7 +679,7 @@ def solve_calibration(det: Detections, board: Board, *, floor_frame: int | None 
                         refine_intrinsics, free)
         info: dict = {}
         cams_x, intr, frames_x, _ = bundle_adjust(prob, cams_x, intr, frames_x, f_scale=f_scale, info=info,
-                                                  covariance=True)
+                                                  intr_prior=prior, covariance=True)
         say(f"  bundle adjustment: {info['iterations']} iterations, robust cost {info['cost']:.2f}")
         err = np.linalg.norm(full.errors(cams_x, intr, frames_x), axis=1)
         new_keep = err <= max(3.0, 4.0 * float(np.median(err)))

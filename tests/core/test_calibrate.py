@@ -200,14 +200,18 @@ def test_a_camera_whose_board_views_cover_little_of_its_image_is_warned_about(tm
 
     def keep(k, uv):  # camera 2 only keeps views near its image centre
         return k != 1 or np.abs(uv - centre).max(axis=0).max() < 0.22 * W
-    res = solve_calibration(_projected_detections(rig, 60, 0.3, seed=11, keep=keep), BOARD,
-                            max_intrinsic_views=10)
+    det = _projected_detections(rig, 60, 0.3, seed=11, keep=keep)
+    res = solve_calibration(det, BOARD, max_intrinsic_views=10)
     cov = {n: res.per_camera[n]["coverage"] for n in rig.names}
     assert cov["cam02"] < 0.2 and all(cov[n] > 0.25 for n in rig.names if n != "cam02"), cov
     assert len(res.warnings) == 1 and "cam02" in res.warnings[0] and "distortion" in res.warnings[0]
     assert "warning: camera 'cam02'" in res.summary()
     assert res.per_camera["cam02"]["focal_sd_frac"] > max(res.per_camera[n]["focal_sd_frac"]
                                                           for n in ("cam01", "cam03", "cam04"))
+    # the principal-point prior: a tight one holds every principal point at the image centre
+    held = solve_calibration(det, BOARD, max_intrinsic_views=10, principal_sd=1e-5)
+    for c in held.rig:
+        assert np.abs(c.K[:2, 2] - [(W - 1) / 2, (H - 1) / 2]).max() < 0.05
 
 
 def test_separate_camera_groups_are_named():
