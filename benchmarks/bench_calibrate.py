@@ -21,7 +21,8 @@ user's would be.  Figures (648x484, 300 frames; ``_1080p``: 1920x1080, 100 frame
 * ``calib_coverage_min``: the smallest fraction of a camera's image covered by corners,
   ``calib_coverage_warnings``: cameras the calibration warns about.
 * ``calib_seconds_8x300``: the whole ``calibrate`` call at 648x484 (reading, detection,
-  lenses, bundle adjustment, writing; no report), 8 cameras x 300 frames.
+  lenses, bundle adjustment, writing; no report), 8 cameras x 300 frames;
+  ``calib_load_average``: the machine's 1-minute load average when the benchmark started.
 * ``..._noise1px``: the same detections with Gaussian noise of 1 px on each corner
   coordinate added (the issue's noise level; rendering alone gives about 0.1 px median with
   a tail at oblique and small views).
@@ -42,6 +43,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -246,7 +248,7 @@ def one(size, n_frames, tmp: Path, suffix: str, py, report=None) -> tuple[dict, 
 
 def run(quick: bool = False) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="bench-calibrate-"))
-    figures: dict = {}
+    figures: dict = {"calib_load_average": os.getloadavg()[0]}  # the timings depend on it (shared CPUs)
     py = None
     if not quick:
         py, why = ensure_venv()

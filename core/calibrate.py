@@ -49,7 +49,6 @@ cameras that share too few views to be linked.
 """
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -546,6 +545,7 @@ def calibrate(footage_dir, board: Board, out=None, *, report_dir=None, floor_fra
                                min_coverage=min_coverage, principal_sd=principal_sd,
                                where=[str(s.path) for s in footage.sources], log=log)
     result.detections = det
+    tell(0.9, "writing the calibration")         # (a cancel stops here, before anything is written)
     if out is not None:
         result.path = write_toml(result.rig, out)
     if report_dir is not None:
@@ -687,6 +687,10 @@ def solve_calibration(det: Detections, board: Board, *, floor_frame: int | None 
             break
         keep = new_keep
     cov = info["camera_covariance"]
+    warnings = []
+    if not info["converged"]:
+        warnings.append(f"the bundle adjustment stopped after {info['iterations']} iterations without "
+                        f"converging; check the report's reprojection errors")
     sigma = float(np.sqrt(np.mean(err[keep] ** 2) / 2))  # per-axis pixel noise of the inliers
 
     # -- world frame
@@ -718,7 +722,6 @@ def solve_calibration(det: Detections, board: Board, *, floor_frame: int | None 
     board_t = (tf - bvec) @ A
 
     # -- statistics, uncertainty (the adjustment's covariance at the measured pixel noise), warnings
-    warnings = []
     fx_col = 6 + list(free).index(0) if refine_intrinsics and 0 in free else None
     for k, name in enumerate(names):
         e = err[(cam == k) & keep]

@@ -119,20 +119,35 @@ class BAProblem:
 
 
 class _Groups:
-    """Sums of per-observation arrays by a group key (sorted once, ``np.add.reduceat``)."""
+    """Sums of per-observation arrays by a group key (sorted once, ``np.add.reduceat``),
+    computed in chunks of observations so that no (M, p, p) product is ever whole."""
+
+    CHUNK = 32768
 
     def __init__(self, key, n):
         self.order = np.argsort(key, kind="stable")
-        k = key[self.order]
-        self.starts = np.r_[0, np.nonzero(np.diff(k))[0] + 1] if len(k) else np.zeros(0, int)
-        self.ids = k[self.starts] if len(k) else np.zeros(0, int)
+        self.key = np.asarray(key)[self.order]
         self.n = n
 
-    def sum(self, a):
-        out = np.zeros((self.n,) + a.shape[1:])
-        if len(self.ids):
-            out[self.ids] = np.add.reduceat(a[self.order], self.starts, axis=0)
+    def sum(self, fn, shape):
+        """Sum over each group of ``fn(idx)`` ((len(idx),) + shape) for observation indices."""
+        out = np.zeros((self.n,) + tuple(shape))
+        for s in range(0, len(self.order), self.CHUNK):
+            idx, k = self.order[s:s + self.CHUNK], self.key[s:s + self.CHUNK]
+            starts = np.r_[0, np.nonzero(np.diff(k))[0] + 1]
+            out[k[starts]] += np.add.reduceat(fn(idx), starts, axis=0)
         return out
+
+
+def _normal_equations(Jc, Jf, w, e, by_cam, by_frame, by_pair, F, C, pc):
+    """U (C, pc, pc), V (F, 6, 6), W (F, C * pc, 6), gc (C, pc), gf (F, 6) of J^T W J, J^T W e."""
+    wc, wf = lambda i: Jc[i] * w[i, None, None], lambda i: Jf[i] * w[i, None, None]
+    U = by_cam.sum(lambda i: np.einsum("mri,mrj->mij", wc(i), Jc[i]), (pc, pc))
+    V = by_frame.sum(lambda i: np.einsum("mri,mrj->mij", wf(i), Jf[i]), (6, 6))
+    W = by_pair.sum(lambda i: np.einsum("mri,mrj->mij", wc(i), Jf[i]), (pc, 6)).reshape(F, C * pc, 6)
+    gc = by_cam.sum(lambda i: np.einsum("mri,mr->mi", wc(i), e[i]), (pc,))
+    gf = by_frame.sum(lambda i: np.einsum("mri,mr->mi", wf(i), e[i]), (6,))
+    return U, V, W, gc, gf
 
 
 def _soft_l1(e2, s):
@@ -206,17 +221,11 @@ def bundle_adjust(prob: BAProblem, cams0, intr0, frames0, *, max_iter: int = 100
     while it < max_iter:
         it += 1
         Jc, Jf = jacobians()
-        wJc, wJf = Jc * w[:, None, None], Jf * w[:, None, None]
-        U = by_cam.sum(np.einsum("mri,mrj->mij", wJc, Jc))            # (C, pc, pc)
-        V = by_frame.sum(np.einsum("mri,mrj->mij", wJf, Jf))          # (F, 6, 6)
-        W = by_pair.sum(np.einsum("mri,mrj->mij", wJc, Jf)).reshape(F, C, pc, 6)
-        gc = by_cam.sum(np.einsum("mri,mr->mi", wJc, e))              # (C, pc)
-        gf = by_frame.sum(np.einsum("mri,mr->mi", wJf, e))            # (F, 6)
+        U, V, Wf, gc, gf = _normal_equations(Jc, Jf, w, e, by_cam, by_frame, by_pair, F, C, pc)
         if p_w is not None:
             idx = np.arange(nf)
             U[:, 6 + idx, 6 + idx] += p_w
             gc[:, 6:] += p_w * (intr[:, free] - p_val)
-        Wf = W.reshape(F, C * pc, 6)
         Ud = np.zeros((C * pc, C * pc))
         for c in range(C):
             Ud[c * pc:(c + 1) * pc, c * pc:(c + 1) * pc] = U[c]
@@ -268,10 +277,7 @@ def bundle_adjust(prob: BAProblem, cams0, intr0, frames0, *, max_iter: int = 100
 def _camera_covariance(prob, jacobians, w, active, p_w, C, F, pc, nf, by_cam, by_frame, by_pair):
     """Per-camera blocks of (J^T W J)^-1 with the frames eliminated (unit pixel variance)."""
     Jc, Jf = jacobians()
-    wJc, wJf = Jc * w[:, None, None], Jf * w[:, None, None]
-    U = by_cam.sum(np.einsum("mri,mrj->mij", wJc, Jc))
-    V = by_frame.sum(np.einsum("mri,mrj->mij", wJf, Jf))
-    Wf = by_pair.sum(np.einsum("mri,mrj->mij", wJc, Jf)).reshape(F, C * pc, 6)
+    U, V, Wf, _, _ = _normal_equations(Jc, Jf, w, np.zeros((len(w), 2)), by_cam, by_frame, by_pair, F, C, pc)
     if p_w is not None:
         idx = np.arange(nf)
         U[:, 6 + idx, 6 + idx] += p_w
