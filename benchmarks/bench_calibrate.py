@@ -38,6 +38,18 @@ user's would be.  Figures (648x484, 300 frames; ``_1080p``: 1920x1080, 100 frame
   ``calib_track_joint_shift_mm``: mean distance between the two runs' joints.
 
 ``--quick``: 80 / 30 frames, no aniposelib, no tracking.  Reports under ``out/calibrate/``.
+
+Measured (one run, load average 6.5 on the 2 shared cores): 648x484 centres 15.4 mm, rotations
+0.75 deg, focal 0.30 %, reprojection RMS 0.31 px (its own one-sigma +-30 mm: cameras whose
+corners cover 8-16 % of the image); aniposelib 55.9 mm (ratio 0.28); with 1 px noise 66.5 mm
+(+-146 mm), aniposelib 71.0 mm.  1080p: 0.81 mm, 0.024 deg, 0.03 %, aniposelib 7.6 mm (0.11);
+with 1 px noise 7.3 mm, aniposelib 17.3 mm.  Walk tracked with the recovered calibration:
+MPJPE 5.99 vs 5.12 mm (delta 0.87 mm).  calib_seconds_8x300 29 s.  The 648x484 errors are of
+the size of the adjustment's own standard deviations: that footage (small boards near the
+image centres) does not hold the information for the issue's 5 mm / 0.1 deg targets.
+aniposelib's rotations are better (0.17 / 0.014 deg) because it holds every principal point
+at the image centre, exactly where the synthetic cameras have it (``--principal-prior``
+does the same softly; off here).
 """
 from __future__ import annotations
 
