@@ -11,6 +11,7 @@ Modules, each a thin writer over ``core``:
 * :mod:`.preview`    -- Workbench render of a camera's view over its footage
 * :mod:`.operators`, :mod:`.panels` -- the "Mocap" sidebar tab: Import Camera Rig, Build
   Model, Acquire Model and Track (in a worker thread, :mod:`.worker`), Bake, Export
+* :mod:`.calibrate_ops` -- Calibrate Rig (board footage -> calibration.toml + cameras)
 * :mod:`.retarget_ops` -- Retarget to Active Armature and its panel
 * :mod:`.handlers`   -- scene resolution follows the active imported camera
 """
@@ -24,11 +25,11 @@ def register():
     # parser) does not pay for importing bpy.
     import bpy
 
-    from . import handlers, operators, panels, properties, retarget_ops
+    from . import calibrate_ops, handlers, operators, panels, properties, retarget_ops
 
     # the retarget settings' groups first: scene.mocap's group points at them
     classes = (retarget_ops.PROPERTY_CLASSES + properties.CLASSES + operators.CLASSES + retarget_ops.CLASSES
-               + panels.CLASSES)
+               + calibrate_ops.CLASSES               + panels.CLASSES)
     for cls in classes:
         bpy.utils.register_class(cls)
     _state["classes"] = classes
