@@ -147,8 +147,17 @@ class TrackingConfig:
     #: silhouettes better (a limb the local correction cannot reach: an arm raised fast);
     #: 0 = off
     limb_search_deg: float = 0.0
-    #: Gauss-Newton iterations per such limb candidate
+    #: Gauss-Newton iterations per such limb candidate (and per hull limb hypothesis)
     limb_search_iterations: int = 2
+    #: every frame, move each limb to where the visual hull's part that the rest of the
+    #: model does not explain is (core.limb_search), refined, kept where it explains the
+    #: silhouettes better; directions tried per bone; the margin (m) by which the other
+    #: segments explain hull voxels; the least gain of explained voxels that is refined,
+    #: as a fraction of the limb's (upper and lower segment) volume
+    hull_limb_search: bool = True
+    hull_limb_directions: int = 200
+    hull_limb_margin_m: float = 0.03
+    hull_limb_min_gain: float = 0.25
     #: a camera's mask with fewer foreground pixels than this is unusable this frame
     min_mask_pixels: int = 150
     #: a pose below min_confidence but with at least this confidence is "uncertain"
@@ -437,6 +446,7 @@ class Tracker:
         self._gray = self._smooth = self._reg = None
         self._last_search = -10 ** 9
         self._last_failed_reinit = -10 ** 9   # frame of the last re-initialisation that found nothing
+        self._reinit_misses = 0               # such attempts in a row
         self.last_frame: FrameData | None = None
 
     # -- inputs
@@ -575,13 +585,21 @@ class Tracker:
             pose, conf, reg, mm = self._limb_search(pose, conf, reg, mm, terms, masks, frame)
             sec["limb_search"] = time.perf_counter() - t6
             t6 = time.perf_counter()
+        if cfg.hull_limb_search and terms and hull is not None:
+            from .limb_search import improve_limbs
+
+            pose, conf, reg, mm = improve_limbs(self, pose, conf, reg, mm, terms, masks, frame, hull())
+            sec["hull_limb_search"] = time.perf_counter() - t6
+            t6 = time.perf_counter()
         status = "tracked"
         if conf < cfg.min_confidence:
             status = "uncertain" if conf >= cfg.min_pose_confidence else "failed"
             # an "uncertain" pose (real footage whose silhouettes cannot be matched better)
-            # tries the bottom-up stages again only every reinit_every frames after an
-            # attempt that found nothing; a "failed" one every frame
-            backoff = status == "uncertain" and frame - self._last_failed_reinit < cfg.reinit_every
+            # tries the bottom-up stages again only reinit_every frames after an attempt
+            # that found nothing, twice and four times that after two and three such
+            # attempts in a row; a "failed" one every frame
+            wait = cfg.reinit_every * 2 ** min(self._reinit_misses, 2)
+            backoff = status == "uncertain" and abs(frame - self._last_failed_reinit) < wait
             if cfg.reinitialise and not backoff:
                 cand = self._reinitialise(pose, images, masks, bottom_up, frame) if bottom_up else None
                 if (cand is None or cand[1] < cfg.min_confidence) and hull is not None \
@@ -597,9 +615,13 @@ class Tracker:
                     pose, conf = cand
                     reg, mm = register_pixels(self.model, self.rig, pose, cfg, seed=frame)
                     status = "reinitialised"
+                    self._reinit_misses = 0
                 else:
                     self._last_failed_reinit = frame
+                    self._reinit_misses += 1
             sec["reinitialise"] = time.perf_counter() - t6
+        else:
+            self._reinit_misses = 0
         self.last_frame = fd
         self.pose = pose
         self._gray, self._smooth, self._reg = gray, smooth, reg
@@ -751,7 +773,12 @@ def _track_one(tracker: Tracker, model: BodyModel, fi: FrameInput, initial_pose,
                     found = (None, 0.0)
                 if found[0] is not None and found[1] > conf:
                     pose, conf = found
-            need = min(tracker.config.min_confidence, tracker.config.min_pose_confidence)
+            cfg = tracker.config
+            if pose is not None and conf < cfg.min_confidence and cfg.hull_limb_search and fi.hull is not None:
+                from .limb_search import improve_first_pose
+
+                pose, conf = improve_first_pose(tracker, pose, conf, fi.images, fi.masks, fi.hull(), fi.frame)
+            need = min(cfg.min_confidence, cfg.min_pose_confidence)
             if pose is None or conf < need:
                 return StepResult(fi.frame, model.standing_pose(), nan_j, 0.0, "failed", None,
                                   {"total": time.perf_counter() - t0})

@@ -218,10 +218,39 @@ def test_limb_search_brings_back_an_arm_the_correction_cannot_reach(take):
     assert errs[35.0][1] > errs[0.0][1]
 
 
+def test_hull_limb_search_finds_an_arm_far_from_where_the_tracker_has_it(take):
+    """The previous pose has the right upper arm turned 70 degrees off (beyond the local
+    correction and the +-35 degree limb search); the visual hull's part that the rest of
+    the model does not explain says where the arm is (core.limb_search)."""
+    from mocap.core.body_model import JOINTS, SEGMENTS
+    from mocap.core.tracking import Tracker
+
+    f = 6
+    seg = SEGMENTS.index("r_upper_arm")
+    good = take.poses[f - 1]
+    rot = np.array(good.rotations, float, copy=True)
+    rot[seg] = (Rotation.from_rotvec(rot[seg]) * Rotation.from_rotvec([np.deg2rad(70), 0, 0])).as_rotvec()
+    off = Pose(np.asarray(good.root_translation, float), rot)
+    arm = [JOINTS.index("r_elbow"), JOINTS.index("r_wrist")]
+    voxels = take.prep.carver.carve_frame(take.frames[f][1], allow_empty=True).voxels
+    assert voxels.count > 100
+    errs = {}
+    for on in (False, True):
+        cfg = replace(CFG, hull_limb_search=on, reinitialise=False)
+        tr = Tracker(take.model, take.prep.rig, cfg)
+        tr.start(off, take.frames[f - 1][0], frame=f - 1)
+        st = tr.step(take.frames[f][0], take.frames[f][1], frame=f, hull=lambda: voxels)
+        errs[on] = (np.linalg.norm(st.joints[arm] - take.joints[f][arm], axis=1).max() * 1000, st.confidence)
+    assert errs[False][0] > 100                    # the correction alone leaves the arm off
+    assert errs[True][0] < 40, errs                # the hull hypothesis brings it back
+    assert errs[True][1] > errs[False][1] + 0.02
+
+
 def test_uncertain_frames_retry_reinitialisation_only_every_few_frames(take):
     """Every frame below min_confidence but not lost, bottom-up never registering: the
-    bottom-up stages are asked again only every reinit_every frames (they cost as much as
-    the tracking itself on real footage); failed frames ask every time."""
+    bottom-up stages are asked again only reinit_every frames after an attempt that found
+    nothing, then twice that after two such attempts in a row (they cost as much as the
+    tracking itself on real footage); failed frames ask every time."""
     calls = []
 
     def never(f):
@@ -235,7 +264,7 @@ def test_uncertain_frames_retry_reinitialisation_only_every_few_frames(take):
                                   initial_pose=take.poses[0])), 30, 1)
     assert res.status[0] == "tracked"                     # the given first pose
     assert all(s == "uncertain" for s in res.status[1:]), res.status
-    assert calls == [1, 6, 11], calls
+    assert calls == [1, 6], calls                           # then 16: 6 + 2 x 5
     calls.clear()
     lost = replace(cfg, min_pose_confidence=0.995)        # every frame "failed" now
     collect(list(track_iter(take.model, take.prep.rig, _inputs(take, bottom_up=never), lost,

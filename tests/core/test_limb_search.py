@@ -1,0 +1,93 @@
+"""core.limb_search: limb hypotheses from the visual hull's unexplained part."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mocap.core.body_model import JOINTS, default_model
+from mocap.core.limb_search import (LIMBS, HullGrid, covered_by, fibonacci_directions, limb_candidates,
+                                    pose_with_limb)
+from mocap.core.voxels import Voxels
+
+VS = 0.02
+
+
+def _voxelise(model, pose, size=VS):
+    """The posed body as voxels (cells whose centre is inside), as a perfect hull."""
+    J = model.joints(pose)
+    lo = J.min(axis=0) - 0.35
+    hi = J.max(axis=0) + 0.35
+    axes = [np.arange(lo[k], hi[k], size) for k in range(3)]
+    g = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3) + 0.5 * size
+    occ = (model.inside(pose, g) >= 0).reshape(len(axes[0]), len(axes[1]), len(axes[2]))
+    return Voxels.from_occupancy(occ, lo + 0.5 * size, size)
+
+
+@pytest.fixture(scope="module")
+def body():
+    return default_model(1.75, 1.0)
+
+
+def test_fibonacci_directions_cover_the_sphere_evenly():
+    d = fibonacci_directions(200)
+    assert np.allclose(np.linalg.norm(d, axis=1), 1.0)
+    assert np.linalg.norm(d.mean(axis=0)) < 0.01
+    # every direction of a finer set has one of these within 12 degrees
+    probe = fibonacci_directions(2000)
+    assert np.degrees(np.arccos(np.clip((probe @ d.T).max(axis=1), -1, 1))).max() < 12
+
+
+def test_pose_with_limb_puts_the_joints_where_asked(body):
+    pose = body.standing_pose((0.2, -0.1), 0.8)
+    T = body.forward_kinematics(pose)
+    for name, limb in LIMBS.items():
+        up, lo, end = limb
+        A = T[up, :3, 3]
+        L1, L2 = (np.linalg.norm(body.segments[s].offset) for s in (lo, end))
+        e = A + L1 * np.array([0.6, -0.8, 0.0])
+        w = e + L2 * np.array([0.0, 0.6, 0.8])
+        T2 = body.forward_kinematics(pose_with_limb(body, pose, limb, e, w))
+        assert np.allclose(T2[lo, :3, 3], e, atol=1e-9), name
+        assert np.allclose(T2[end, :3, 3], w, atol=1e-9), name
+        # the rest of the body does not move
+        others = [i for i in range(15) if i not in limb]
+        assert np.allclose(T2[others], T[others])
+
+
+def test_covered_by_and_hull_grid(body):
+    pose = body.standing_pose()
+    vox = _voxelise(body, pose)
+    T = body.forward_kinematics(pose)
+    c = vox.centres
+    assert covered_by(body, T, c, range(15), 0.0).mean() > 0.95
+    trunk_only = covered_by(body, T, c, [0], 0.03)
+    assert 0.2 < trunk_only.mean() < 0.8
+    grid = HullGrid(vox, dilate=0)
+    assert grid.contains(c).all()
+    assert not grid.contains(c.max(axis=0) + 0.2)
+
+
+@pytest.mark.parametrize("limb_name", ["r_arm", "l_leg"])
+def test_limb_candidates_find_a_limb_far_from_the_model(body, limb_name):
+    """The hull has the limb raised forward; the model has it at rest: the best
+    hypothesis puts the far joints within a few centimetres of the truth."""
+    limb = LIMBS[limb_name]
+    rest = body.standing_pose()
+    T = body.forward_kinematics(rest)
+    up, lo, end = limb
+    A = T[up, :3, 3]
+    L1, L2 = (np.linalg.norm(body.segments[s].offset) for s in (lo, end))
+    fwd = np.array([0.0, -1.0, 0.0]) if limb_name == "r_arm" else np.array([0.0, -0.7, -0.7])
+    e = A + L1 * fwd / np.linalg.norm(fwd)
+    w = e + L2 * np.array([0.0, -0.3, 0.95]) / np.linalg.norm([0.0, -0.3, 0.95]) if limb_name == "r_arm" \
+        else e + L2 * np.array([0.0, 0.0, -1.0])
+    truth = pose_with_limb(body, rest, limb, e, w)
+    vox = _voxelise(body, truth)
+    cands = limb_candidates(body, rest, vox, limb)
+    assert cands, "no hypothesis beats the limb at rest"
+    best = body.joints(cands[0][0])
+    J = body.joints(truth)
+    far = [JOINTS.index(n) for n in (("r_elbow", "r_wrist") if limb_name == "r_arm" else ("l_knee", "l_ankle"))]
+    assert np.linalg.norm(best[far] - J[far], axis=1).max() < 0.06
+    # the limb already where the hull is: nothing better
+    assert all(g < 0.3 * len(vox.centres) for _, g in limb_candidates(body, truth, vox, limb))
