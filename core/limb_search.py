@@ -12,7 +12,8 @@ For one limb (upper arm, forearm; or thigh, shank) with the trunk held where the
 put it (:func:`limb_candidates`):
 
 1. residue voxels: hull voxels outside every other segment, each widened by
-   ``margin_m`` (:func:`covered_by`);
+   ``margin_m`` (:func:`covered_by`), those within twice that counting half (the hull's
+   excess volume round the body, which a limb folded against the trunk would claim);
 2. upper segment: its far joint (elbow, knee) on a sphere of the bone's length about the
    near joint (shoulder, hip), at ``directions`` near-uniform directions; a direction is
    allowed where the bone's axis lies inside the (one voxel dilated) hull; scored by the
@@ -107,11 +108,16 @@ class HullGrid:
         return out
 
 
-def residue_voxels(model: BodyModel, T: np.ndarray, centres_n3, limb: tuple, margin_m: float) -> np.ndarray:
+def residue_voxels(model: BodyModel, T: np.ndarray, centres_n3, limb: tuple,
+                   margin_m: float) -> tuple[np.ndarray, np.ndarray]:
     """The hull voxel centres that no segment but the limb's explains (widened by
-    ``margin_m``)."""
+    ``margin_m``), and their weights: 1 beyond twice the margin from the other segments,
+    0.5 nearer (the visual hull's excess volume round the body lies there)."""
     others = [i for i in range(len(SEGMENTS)) if i not in limb]
-    return np.asarray(centres_n3)[~covered_by(model, T, centres_n3, others, margin_m)]
+    c = np.asarray(centres_n3)
+    q = c[~covered_by(model, T, c, others, margin_m)]
+    w = np.where(covered_by(model, T, q, others, 2 * margin_m), 0.5, 1.0)
+    return q, w
 
 
 def _radius(shape: SuperQuadric) -> float:
@@ -150,8 +156,8 @@ def _pick_diverse(order, dirs, k: int, min_cos: float) -> list[int]:
 
 
 def limb_candidates(model: BodyModel, pose: Pose, voxels, limb: tuple, *, grid: HullGrid | None = None,
-                    directions: int = 200, keep_upper: int = 4, keep: int = 3, margin_m: float = 0.03,
-                    min_angle_deg: float = 30.0, max_residue: int = 600) -> list[tuple[Pose, float]]:
+                    directions: int = 200, keep_upper: int = 8, keep: int = 3, margin_m: float = 0.03,
+                    min_angle_deg: float = 20.0, max_residue: int = 600) -> list[tuple[Pose, float]]:
     """Poses with the limb (upper, lower, end segment indices, :data:`LIMBS`) moved to
     where the hull's residue is, best first, with their gains: how many more residue
     voxels they cover than the limb where ``pose`` has it.  Only hypotheses that cover
@@ -171,18 +177,19 @@ def limb_candidates(model: BodyModel, pose: Pose, voxels, limb: tuple, *, grid: 
     # only the voxels within the limb's reach can be covered by it
     d = centres - A
     centres = centres[np.einsum("ni,ni->n", d, d) <= (L1 + L2 + max(r1, r2)) ** 2]
-    q = residue_voxels(model, T, centres, limb, margin_m)
+    q, wq = residue_voxels(model, T, centres, limb, margin_m)
     if len(q) == 0:
         return []
     per = 1.0                                  # residue voxels per kept one
     if len(q) > max_residue:
-        # an even subsample (the scores are counts of it, scaled back)
+        # an even subsample (the scores are sums over it, scaled back)
         per = len(q) / max_residue
-        q = q[np.linspace(0, len(q) - 1, max_residue).astype(np.int64)]
+        keep_idx = np.linspace(0, len(q) - 1, max_residue).astype(np.int64)
+        q, wq = q[keep_idx], wq[keep_idx]
     # the current limb's own score
     E0, W0 = T[lo_seg, :3, 3], T[end, :3, 3]
     cur = _capsule_cover(A[None], E0[None], q, r1)[0] | _capsule_cover(E0[None], W0[None], q, r2)[0]
-    cur_score = int(cur.sum())
+    cur_score = float(cur @ wq)
     dirs = fibonacci_directions(directions)
     E = A + L1 * dirs                                             # (D, 3)
     ok1 = _axis_inside(grid, np.repeat(A[None], len(E), 0), E) <= 1
@@ -190,20 +197,20 @@ def limb_candidates(model: BodyModel, pose: Pose, voxels, limb: tuple, *, grid: 
         return []
     c1 = np.zeros((len(E), len(q)), dtype=bool)
     c1[ok1] = _capsule_cover(np.repeat(A[None], int(ok1.sum()), 0), E[ok1], q, r1)   # (D, R)
-    s1 = np.where(ok1, c1.sum(axis=1), -1)
+    s1 = np.where(ok1, c1 @ wq, -1.0)
     upper = _pick_diverse(np.argsort(-s1, kind="stable"), dirs, keep_upper, np.cos(np.deg2rad(min_angle_deg)))
     upper = [i for i in upper if s1[i] >= 0]
     hyps = []
     for i in upper:
         Wp = E[i] + L2 * dirs
         ok2 = _axis_inside(grid, np.repeat(E[i][None], len(Wp), 0), Wp) <= 1
-        s2 = np.full(len(Wp), -1)
+        s2 = np.full(len(Wp), -1.0)
         if ok2.any():
             c2 = _capsule_cover(np.repeat(E[i][None], int(ok2.sum()), 0), Wp[ok2], q, r2) | c1[i][None]
-            s2[ok2] = c2.sum(axis=1)
+            s2[ok2] = c2 @ wq
         j = int(np.argmax(s2))
         if s2[j] >= 0:
-            hyps.append((int(s2[j]), E[i], Wp[j]))
+            hyps.append((float(s2[j]), E[i], Wp[j]))
     hyps.sort(key=lambda h: -h[0])
     out = []
     for score, e, w in hyps[:keep]:
@@ -249,11 +256,18 @@ def pose_with_limb(model: BodyModel, pose: Pose, limb: tuple, elbow_w3, wrist_w3
     return Pose(np.asarray(pose.root_translation, dtype=np.float64), rot)
 
 
-def improve_limbs(tracker, pose: Pose, conf: float, reg, mm, terms, masks, frame: int, voxels):
-    """The tracker's pose with each limb moved to its best hull hypothesis
-    (:func:`limb_candidates`) where that, refined with the correction's ``terms``
-    (``limb_search_iterations`` Gauss-Newton steps, the prior at the candidate), raises
-    the confidence.  Returns (pose, confidence, registration, model masks)."""
+def improve_limbs(tracker, pose: Pose, conf: float, reg, mm, terms, masks, frame: int, voxels, *,
+                  base: Pose | None = None, iterations: int | None = None):
+    """The tracker's ``pose`` with limbs moved to their hull hypotheses where that
+    explains the silhouettes better.
+
+    Each limb's hypotheses (:func:`limb_candidates`) are made from ``base`` (default
+    ``pose``; the tracker passes its prediction, whose trunk a lost limb has not yet
+    pulled aside in the correction), refined with the correction's ``terms``
+    (``iterations`` Gauss-Newton steps, default ``limb_search_iterations``, the prior at
+    the candidate), and the first that raises the confidence above ``conf``, in the order
+    of their hull scores, is kept and becomes the base of the next limb's hypotheses.
+    Returns (pose, confidence, registration, model masks)."""
     from .cues import PosedModel
     from .tracking import _confidence, _solve, register_pixels
 
@@ -261,28 +275,38 @@ def improve_limbs(tracker, pose: Pose, conf: float, reg, mm, terms, masks, frame
     model = tracker.model
     if voxels is None or getattr(voxels, "count", 0) == 0:
         return pose, conf, reg, mm
+    base = pose if base is None else base
+    n_iter = cfg.limb_search_iterations if iterations is None else iterations
     grid = HullGrid(voxels)
     vol = grid.size ** 3
     for limb in LIMBS.values():
         # worth refining only when the hypothesis explains a good part of a limb more
         limb_vox = sum(model.segments[s].shape.volume() for s in limb[:2]) / vol
-        cands = limb_candidates(model, pose, voxels, limb, grid=grid, directions=cfg.hull_limb_directions,
+        cands = limb_candidates(model, base, voxels, limb, grid=grid, directions=cfg.hull_limb_directions,
                                 margin_m=cfg.hull_limb_margin_m)
-        best = None
         if _DEBUG:
             print(f"  frame {frame} limb {limb}: {[round(g) for _, g in cands]} (limb {limb_vox:.0f})")
         for cand, gain in cands:
             if gain < cfg.hull_limb_min_gain * limb_vox:
                 continue
-            cand = _solve(model, cand, terms, cand, cfg, cfg.limb_search_iterations)
+            for t in terms:
+                t.restart()      # the outline matched again, to the candidate's rim
+            if _DEBUG:
+                print("   hyp", model.joints(cand)[list(limb)].round(3).tolist())
+            cand = _solve(model, cand, terms, cand, cfg, n_iter)
+            if _DEBUG:
+                print("   refined", model.joints(cand)[list(limb)].round(3).tolist())
             r2, m2 = register_pixels(model, tracker.rig, cand, cfg, seed=frame)
             c2 = _confidence(m2, masks, tracker.projector, PosedModel.of(model, cand), tracker.samples)
             if _DEBUG:
                 print(f"  frame {frame} limb {limb} gain {gain:.0f} / {limb_vox:.0f} conf {conf:.3f} -> {c2:.3f}")
-            if c2 > conf + 0.005 and (best is None or c2 > best[1]):
-                best = (cand, c2, r2, m2)
-        if best is not None:
-            pose, conf, reg, mm = best
+            if c2 > conf + 0.005:
+                # the first that explains the silhouettes better wins: hypotheses come best
+                # explained hull first, and confidences differ less than hull scores do
+                # between an arm held out and one folded back
+                pose, conf, reg, mm = cand, c2, r2, m2
+                base = cand
+                break
     return pose, conf, reg, mm
 
 
@@ -302,3 +326,38 @@ def improve_first_pose(tracker, pose: Pose, conf: float, images, masks, voxels, 
     reg, mm = register_pixels(tracker.model, tracker.rig, pose, tracker.config, seed=frame)
     pose, conf, _, _ = improve_limbs(tracker, pose, conf, reg, mm, [term], masks, frame, voxels)
     return pose, conf
+
+
+#: segments whose turn moves a whole limb: upper arms and thighs
+_LIMB_ROOTS = tuple(LIMBS[n][0] for n in ("r_arm", "l_arm", "r_leg", "l_leg"))
+
+
+def turn_limbs(tracker, pose: Pose, conf: float, reg, mm, terms, masks, frame: int):
+    """The local limb search (``[tracking] limb_search_deg``): each upper arm and thigh
+    turned about its two axes across the limb (local x and y) by +-``limb_search_deg``,
+    refined with the correction's terms (prior at the candidate itself), kept when the
+    confidence rises.  Returns (pose, confidence, registration, model masks)."""
+    from .cues import PosedModel
+    from .tracking import _confidence, _solve, register_pixels
+
+    cfg = tracker.config
+    ang = np.deg2rad(cfg.limb_search_deg)
+    turns = [Rotation.from_rotvec(v) for v in
+             (np.array([ang, 0, 0]), np.array([-ang, 0, 0]), np.array([0, ang, 0]), np.array([0, -ang, 0]))]
+    for seg in _LIMB_ROOTS:
+        best = None
+        base = Rotation.from_rotvec(np.array(pose.rotations[seg], float))
+        for turn in turns:
+            rot = np.array(pose.rotations, float, copy=True)
+            rot[seg] = (base * turn).as_rotvec()
+            cand = Pose(np.asarray(pose.root_translation, float), rot)
+            for t in terms:
+                t.restart()
+            cand = _solve(tracker.model, cand, terms, cand, cfg, cfg.limb_search_iterations)
+            r2, m2 = register_pixels(tracker.model, tracker.rig, cand, cfg, seed=frame)
+            c2 = _confidence(m2, masks, tracker.projector, PosedModel.of(tracker.model, cand), tracker.samples)
+            if c2 > conf + 0.005 and (best is None or c2 > best[1]):
+                best = (cand, c2, r2, m2)
+        if best is not None:
+            pose, conf, reg, mm = best
+    return pose, conf, reg, mm

@@ -117,6 +117,10 @@ class TrackingConfig:
     huber: float = 3.0
     #: Gauss-Newton iterations of the prediction and of the correction
     predict_iterations: int = 3
+    #: the prediction starts from (and its prior is towards) the pose at t moved on by
+    #: this fraction of the last step's motion (a constant-velocity motion model that
+    #: does not lag a fast limb or a turn); 0 = from the pose at t
+    velocity_prior: float = 1.0
     correct_iterations: int = 3
     #: motion prior: whitened residual per radian (and per 0.1 m) of departure from the
     #: prediction (correction) or from the pose at t (prediction)
@@ -205,6 +209,8 @@ class TrackingConfig:
             raise ConfigError("[tracking] weights must be >= 0")
         if not 0 <= self.min_confidence <= 1:
             raise ConfigError(f"[tracking] min_confidence must be in [0, 1], got {self.min_confidence}")
+        if not 0 <= self.velocity_prior <= 1.5:
+            raise ConfigError(f"[tracking] velocity_prior must be in [0, 1.5], got {self.velocity_prior}")
         if self.steady_frames < 0:
             raise ConfigError(f"[tracking] steady_frames must be >= 0 (0 = off), got {self.steady_frames}")
 
@@ -447,6 +453,7 @@ class Tracker:
         self._last_search = -10 ** 9
         self._last_failed_reinit = -10 ** 9   # frame of the last re-initialisation that found nothing
         self._reinit_misses = 0               # such attempts in a row
+        self._velocity = None                 # (48,) increments of the last step's motion
         self.last_frame: FrameData | None = None
 
     # -- inputs
@@ -541,6 +548,7 @@ class Tracker:
     def start(self, pose: Pose, images, *, frame: int = 0) -> None:
         """Set the pose of the first frame (and its images)."""
         self.pose = pose
+        self._velocity = None
         self._gray = self._images(images)
         self._smooth = _smooth(self._gray, self.config.smooth_sigma_px)
         self._reg, _ = register_pixels(self.model, self.rig, pose, self.config, seed=frame)
@@ -568,7 +576,10 @@ class Tracker:
         terms = [t for t in (c.prepare(fd) for c in self.predict_cues) if t is not None]
         t2 = time.perf_counter()
         sec["prepare_predict"] = t2 - t1
-        pred = _solve(self.model, prev, terms, prev, cfg, cfg.predict_iterations) if terms else prev
+        ref = prev
+        if self._velocity is not None and cfg.velocity_prior > 0:
+            ref = apply_increment(prev, cfg.velocity_prior * self._velocity)
+        pred = _solve(self.model, ref, terms, ref, cfg, cfg.predict_iterations) if terms else ref
         t3 = time.perf_counter()
         sec["predict"] = t3 - t2
         terms = [t for t in (c.prepare(fd) for c in self.correct_cues) if t is not None]
@@ -582,13 +593,19 @@ class Tracker:
         t6 = time.perf_counter()
         sec["render"] = t6 - t5
         if conf < cfg.min_confidence and cfg.limb_search_deg > 0 and terms:
-            pose, conf, reg, mm = self._limb_search(pose, conf, reg, mm, terms, masks, frame)
+            from .limb_search import turn_limbs
+
+            pose, conf, reg, mm = turn_limbs(self, pose, conf, reg, mm, terms, masks, frame)
             sec["limb_search"] = time.perf_counter() - t6
             t6 = time.perf_counter()
+        jumped = np.zeros(0, dtype=np.int64)
         if cfg.hull_limb_search and terms and hull is not None:
             from .limb_search import improve_limbs
 
-            pose, conf, reg, mm = improve_limbs(self, pose, conf, reg, mm, terms, masks, frame, hull())
+            searched = pose
+            pose, conf, reg, mm = improve_limbs(self, pose, conf, reg, mm, terms, masks, frame, hull(), base=pred,
+                                                iterations=cfg.correct_iterations)
+            jumped = np.flatnonzero(np.any(np.asarray(pose.rotations) != np.asarray(searched.rotations), axis=1))
             sec["hull_limb_search"] = time.perf_counter() - t6
             t6 = time.perf_counter()
         status = "tracked"
@@ -597,8 +614,8 @@ class Tracker:
             # an "uncertain" pose (real footage whose silhouettes cannot be matched better)
             # tries the bottom-up stages again only reinit_every frames after an attempt
             # that found nothing, twice and four times that after two and three such
-            # attempts in a row; a "failed" one every frame
-            wait = cfg.reinit_every * 2 ** min(self._reinit_misses, 2)
+            # attempts since the last that found something; a "failed" one every frame
+            wait = cfg.reinit_every * 2 ** min(max(self._reinit_misses - 1, 0), 2)
             backoff = status == "uncertain" and abs(frame - self._last_failed_reinit) < wait
             if cfg.reinitialise and not backoff:
                 cand = self._reinitialise(pose, images, masks, bottom_up, frame) if bottom_up else None
@@ -620,40 +637,15 @@ class Tracker:
                     self._last_failed_reinit = frame
                     self._reinit_misses += 1
             sec["reinitialise"] = time.perf_counter() - t6
-        else:
-            self._reinit_misses = 0
+        # the motion of this step, for the next prediction (not across a jump)
+        self._velocity = None if status == "reinitialised" else _offset(prev, pose)
+        if self._velocity is not None and jumped.size:
+            self._velocity.reshape(-1)[(3 + 3 * jumped[:, None] + np.arange(3)).reshape(-1)] = 0.0
         self.last_frame = fd
         self.pose = pose
         self._gray, self._smooth, self._reg = gray, smooth, reg
         sec["total"] = time.perf_counter() - t0
         return StepResult(frame, pose, self.model.joints(pose), conf, status, pred, sec)
-
-    #: segments whose turn moves a whole limb: upper arms and thighs
-    _LIMB_ROOTS = tuple(SEGMENTS.index(n) for n in ("r_upper_arm", "l_upper_arm", "r_thigh", "l_thigh"))
-
-    def _limb_search(self, pose, conf, reg, mm, terms, masks, frame):
-        """Each limb turned about its two axes across the limb (local x and y) by
-        +-``limb_search_deg``, refined with the correction's terms (prior at the
-        candidate itself), kept when the confidence rises."""
-        cfg = self.config
-        ang = np.deg2rad(cfg.limb_search_deg)
-        turns = [Rotation.from_rotvec(v) for v in
-                 (np.array([ang, 0, 0]), np.array([-ang, 0, 0]), np.array([0, ang, 0]), np.array([0, -ang, 0]))]
-        for seg in self._LIMB_ROOTS:
-            best = None
-            base = Rotation.from_rotvec(np.array(pose.rotations[seg], float))
-            for turn in turns:
-                rot = np.array(pose.rotations, float, copy=True)
-                rot[seg] = (base * turn).as_rotvec()
-                cand = Pose(np.asarray(pose.root_translation, float), rot)
-                cand = _solve(self.model, cand, terms, cand, cfg, cfg.limb_search_iterations)
-                r2, m2 = register_pixels(self.model, self.rig, cand, cfg, seed=frame)
-                c2 = _confidence(m2, masks, self.projector, PosedModel.of(self.model, cand), self.samples)
-                if c2 > conf + 0.005 and (best is None or c2 > best[1]):
-                    best = (cand, c2, r2, m2)
-            if best is not None:
-                pose, conf, reg, mm = best
-        return pose, conf, reg, mm
 
     def _reinitialise(self, pose, images, masks, bottom_up, frame):
         try:

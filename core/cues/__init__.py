@@ -406,6 +406,10 @@ class CueTerm(abc.ABC):
     def residuals(self, posed: PosedModel) -> tuple[np.ndarray, np.ndarray]:
         """Return whitened residuals ``r (M,)`` and ``J = dr / d delta (M, 48)``."""
 
+    def restart(self) -> None:
+        """Forget what earlier calls left (e.g. correspondences kept between iterations):
+        the next :meth:`residuals` starts afresh, from a pose far from the last one."""
+
 
 class Cue(abc.ABC):
     """A cue: built once per run from the tracking config, prepared once per frame.

@@ -75,6 +75,9 @@ class _Term(CueTerm):
         self._calls = 0
         self._matches = None
 
+    def restart(self) -> None:
+        self._matches = None
+
     def residuals(self, posed: PosedModel):
         from scipy.spatial import cKDTree
 

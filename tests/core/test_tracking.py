@@ -232,8 +232,11 @@ def test_hull_limb_search_finds_an_arm_far_from_where_the_tracker_has_it(take):
     rot[seg] = (Rotation.from_rotvec(rot[seg]) * Rotation.from_rotvec([np.deg2rad(70), 0, 0])).as_rotvec()
     off = Pose(np.asarray(good.root_translation, float), rot)
     arm = [JOINTS.index("r_elbow"), JOINTS.index("r_wrist")]
-    voxels = take.prep.carver.carve_frame(take.frames[f][1], allow_empty=True).voxels
-    assert voxels.count > 100
+    # the hull at the default 2 cm (the fixture's 4 cm one is only for bottom-up)
+    prep = prepare_take(take.path, load_config(overrides=["visual_hull.voxel_size_m=0.02"]))
+    voxels = prep.carver.carve_frame(take.frames[f][1], allow_empty=True).voxels
+    prep.take.close()
+    assert voxels.count > 1000
     errs = {}
     for on in (False, True):
         cfg = replace(CFG, hull_limb_search=on, reinitialise=False)
@@ -244,6 +247,33 @@ def test_hull_limb_search_finds_an_arm_far_from_where_the_tracker_has_it(take):
     assert errs[False][0] > 100                    # the correction alone leaves the arm off
     assert errs[True][0] < 40, errs                # the hull hypothesis brings it back
     assert errs[True][1] > errs[False][1] + 0.02
+
+
+def test_the_prediction_carries_the_last_motion_on(take):
+    """The constant-velocity motion model: with no cue at all, a step predicts the pose
+    at t moved on by the last step's motion, which on the smooth synthetic motion is
+    nearer the truth than the pose at t; velocity_prior = 0 keeps the pose at t, and a
+    new start forgets the motion."""
+    from mocap.core.tracking import Tracker
+
+    f = 4
+    err = {}
+    for v in (0.0, 1.0):
+        tr = Tracker(take.model, take.prep.rig, replace(CFG, velocity_prior=v, hull_limb_search=False))
+        tr.start(take.poses[f - 2], take.frames[f - 2][0], frame=f - 2)
+        tr.step(take.frames[f - 1][0], take.frames[f - 1][1], frame=f - 1)
+        p1 = tr.pose
+        tr.predict_cues, tr.correct_cues = [], []      # the motion model alone
+        st = tr.step(take.frames[f][0], take.frames[f][1], frame=f)
+        err[v] = _errors_mm(st.joints[None], take.joints[f][None]).mean()
+        if v == 0.0:
+            assert np.allclose(st.joints, take.model.joints(p1))
+    still = _errors_mm(take.model.joints(take.poses[f - 1])[None], take.joints[f][None]).mean()
+    assert still > 5                                   # the body does move
+    assert err[1.0] < 0.75 * err[0.0], err
+    tr.start(take.poses[f], take.frames[f][0], frame=f)
+    st = tr.step(take.frames[f + 1][0], take.frames[f + 1][1], frame=f + 1)
+    assert np.allclose(st.joints, take.model.joints(take.poses[f]))
 
 
 def test_uncertain_frames_retry_reinitialisation_only_every_few_frames(take):
