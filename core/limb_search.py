@@ -21,13 +21,21 @@ put it (:func:`limb_candidates`):
 3. the best few upper segments (at least ``min_angle_deg`` apart), each with its lower
    segment's far joint (wrist, ankle) on the same kind of sphere: the pair's score is the
    residue its two capsules cover together;
-4. the best few pairs (and the tracker's own pose) become poses (:func:`pose_with_limb`:
-   the smallest rotations that turn each bone onto its hypothesis; hand and foot keep
-   their local rotation) for the tracker to refine and score on the silhouettes.
+4. the best few pairs that cover more than the limb where it is become poses
+   (:func:`pose_with_limb`: the smallest rotations that turn each bone onto its
+   hypothesis; hand and foot keep their local rotation).
 
 Candidates are scored on the 3-D hull, i.e. on all cameras' silhouettes together; the
-tracker keeps one only where, refined, it explains the silhouettes better
-(:meth:`mocap.core.tracking.Tracker.step`, ``[tracking] hull_limb_search``).
+tracker (:meth:`mocap.core.tracking.Tracker.step`, ``[tracking] hull_limb_search``, every
+frame; and for a first pose) makes them from its prediction, refines each with the
+correction's terms and keeps the first that explains the silhouettes better (a higher
+confidence): :func:`improve_limbs`.  :func:`turn_limbs` is the older local search
+(``limb_search_deg``: each limb turned by a fixed angle), off by default.
+
+On the shared takes (true bone lengths) the guard of the kick takes started with an
+upper arm folded back into the trunk's silhouette and lost the kicking leg: S1_kick 118 ->
+35 mm MPJPE (98 -> 2.5 % of frames lost), S2_kick 87 -> 47 mm (90 -> 3 %), the wave takes
+unchanged (33, 36 mm).
 """
 from __future__ import annotations
 
@@ -37,10 +45,7 @@ from scipy.spatial.transform import Rotation
 from .body_model import SEGMENTS, BodyModel, Pose, SuperQuadric
 
 __all__ = ["LIMBS", "fibonacci_directions", "covered_by", "HullGrid", "limb_candidates", "pose_with_limb",
-           "residue_voxels"]
-
-import os
-_DEBUG = bool(os.environ.get("MOCAP_DEBUG_LIMBS"))
+           "residue_voxels", "improve_limbs", "improve_first_pose", "turn_limbs"]
 
 #: (upper, lower, end) segment indices of each limb
 LIMBS = {name: tuple(SEGMENTS.index(f"{side}_{part}") for part in parts)
@@ -284,22 +289,14 @@ def improve_limbs(tracker, pose: Pose, conf: float, reg, mm, terms, masks, frame
         limb_vox = sum(model.segments[s].shape.volume() for s in limb[:2]) / vol
         cands = limb_candidates(model, base, voxels, limb, grid=grid, directions=cfg.hull_limb_directions,
                                 margin_m=cfg.hull_limb_margin_m)
-        if _DEBUG:
-            print(f"  frame {frame} limb {limb}: {[round(g) for _, g in cands]} (limb {limb_vox:.0f})")
         for cand, gain in cands:
             if gain < cfg.hull_limb_min_gain * limb_vox:
                 continue
             for t in terms:
                 t.restart()      # the outline matched again, to the candidate's rim
-            if _DEBUG:
-                print("   hyp", model.joints(cand)[list(limb)].round(3).tolist())
             cand = _solve(model, cand, terms, cand, cfg, n_iter)
-            if _DEBUG:
-                print("   refined", model.joints(cand)[list(limb)].round(3).tolist())
             r2, m2 = register_pixels(model, tracker.rig, cand, cfg, seed=frame)
             c2 = _confidence(m2, masks, tracker.projector, PosedModel.of(model, cand), tracker.samples)
-            if _DEBUG:
-                print(f"  frame {frame} limb {limb} gain {gain:.0f} / {limb_vox:.0f} conf {conf:.3f} -> {c2:.3f}")
             if c2 > conf + 0.005:
                 # the first that explains the silhouettes better wins: hypotheses come best
                 # explained hull first, and confidences differ less than hull scores do
