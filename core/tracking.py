@@ -9,7 +9,8 @@ For each step t -> t+1 (:class:`Tracker.step`):
 2. **predict** the pose at t+1 from the motion cues (``stage = "predict"``, by default the
    pixel displacement of every segment mask in every camera,
    :mod:`~mocap.core.cues.displacement`): Gauss-Newton on the linearised projection of
-   the articulated model, the Kalman-like prediction;
+   the articulated model, the Kalman-like prediction, started from (and with its prior
+   towards) the pose at t moved on by the last step's motion (``velocity_prior``);
 3. **correct** the prediction with the spatial cues at t+1 (``stage = "correct"``: the
    silhouette distance and coverage, :mod:`~mocap.core.cues.silhouette`, and optionally
    each segment's motion residue, :mod:`~mocap.core.cues.motion_residue`, off by default
@@ -32,7 +33,10 @@ below ``min_confidence`` but at least ``min_pose_confidence``, nothing better fo
 pose is kept and tracking goes on from it; real footage with poor silhouettes) or
 ``"failed"`` (lower still).  Priors: a weak motion prior (``prior_weight``: the
 correction stays near the prediction in directions no cue sees, such as a hand's twist);
-no joint limits (the paper, Section 5.3, found restricting joints fragile).
+no joint limits (the paper, Section 5.3, found restricting joints fragile).  Every frame
+each limb is also tried where the visual hull's part that the rest of the model leaves
+unexplained is (:mod:`~mocap.core.limb_search`, ``hull_limb_search``): the way back for
+a limb that the flow lost or that started folded into the trunk's silhouette.
 
 Entry points: :func:`track` (a prepared take -> :class:`TrackResult`), :func:`track_iter`
 (the same as a generator, one :class:`StepResult` per frame), :func:`track_take` (a take
@@ -119,8 +123,9 @@ class TrackingConfig:
     predict_iterations: int = 3
     #: the prediction starts from (and its prior is towards) the pose at t moved on by
     #: this fraction of the last step's motion (a constant-velocity motion model that
-    #: does not lag a fast limb or a turn); 0 = from the pose at t
-    velocity_prior: float = 1.0
+    #: does not lag a fast limb or a turn); 0 = from the pose at t (the default: see
+    #: mocap.toml for what 1 measured)
+    velocity_prior: float = 0.0
     correct_iterations: int = 3
     #: motion prior: whitened residual per radian (and per 0.1 m) of departure from the
     #: prediction (correction) or from the pose at t (prediction)
