@@ -34,8 +34,8 @@ confidence): :func:`improve_limbs`.  :func:`turn_limbs` is the older local searc
 
 On the shared takes (true bone lengths) the guard of the kick takes started with an
 upper arm folded back into the trunk's silhouette and lost the kicking leg: S1_kick 118 ->
-35 mm MPJPE (98 -> 2.5 % of frames lost), S2_kick 87 -> 47 mm (90 -> 3 %), the wave takes
-unchanged (33, 36 mm).
+38 mm MPJPE (98 -> 0 % of frames lost), S2_kick 87 -> 47 mm (90 -> 11 %), the wave takes
+unchanged (32, 36 mm).
 """
 from __future__ import annotations
 
