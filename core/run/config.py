@@ -14,7 +14,7 @@ from ..animation.smoothing import SmoothingConfig
 from ..bottomup.registration import BottomUpConfig
 from ..io.take_config import TakeConfig
 from ..tracking.refinement import RefinementConfig
-from ..tracking.tracker import TrackingConfig
+from ..tracking.config import TrackingConfig
 from ..vision.silhouette_config import SilhouetteConfig
 from ..vision.visual_hull import HullConfig
 

@@ -9,7 +9,8 @@ For each step t -> t+1 (:class:`Tracker.step`):
 2. **predict** the pose at t+1 from the motion cues (``stage = "predict"``, by default the
    pixel displacement of every segment mask in every camera,
    :mod:`~mocap.core.tracking.cues.displacement`): Gauss-Newton on the linearised projection of
-   the articulated model, the Kalman-like prediction;
+   the articulated model, the Kalman-like prediction, started from (and with its prior
+   towards) the pose at t moved on by the last step's motion (``velocity_prior``);
 3. **correct** the prediction with the spatial cues at t+1 (``stage = "correct"``: the
    silhouette distance and coverage, :mod:`~mocap.core.tracking.cues.silhouette`, and optionally
    each segment's motion residue, :mod:`~mocap.core.tracking.cues.motion_residue`, off by default
@@ -32,7 +33,10 @@ below ``min_confidence`` but at least ``min_pose_confidence``, nothing better fo
 pose is kept and tracking goes on from it; real footage with poor silhouettes) or
 ``"failed"`` (lower still).  Priors: a weak motion prior (``prior_weight``: the
 correction stays near the prediction in directions no cue sees, such as a hand's twist);
-no joint limits (the paper, Section 5.3, found restricting joints fragile).
+no joint limits (the paper, Section 5.3, found restricting joints fragile).  Every frame
+each limb is also tried where the visual hull's part that the rest of the model leaves
+unexplained is (:mod:`~mocap.core.tracking.limb_search`, ``hull_limb_search``): the way back for
+a limb that the flow lost or that started folded into the trunk's silhouette.
 
 Entry points: :func:`track` (a prepared take -> :class:`TrackResult`), :func:`track_iter`
 (the same as a generator, one :class:`StepResult` per frame), :func:`track_take` (a take
@@ -45,331 +49,16 @@ from dataclasses import dataclass, field
 from typing import Callable, Iterable, Iterator
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..model.body_model import SEGMENTS, BodyModel, Pose
-from .cues import (N_PARAMS, CameraRegistration, FrameData, PosedModel, RigProjector, SurfaceSamples,
-                   apply_increment, available_cues, make_cue)
+from .cues import FrameData, PosedModel, RigProjector, apply_increment, make_cue
 from ..bottomup.eigenspace import blas_limit
-from ..errors import ConfigError, MocapError
+from ..errors import MocapError
 from ..model.poses import PoseSequence
-from ..model.render import rasterize, vertex_normals
+from .config import STATUSES, TrackingConfig, TrackingError
+from .solver import model_masks, pose_confidence, pose_offset, register_pixels, solve_pose, surface_samples
 
 __all__ = ['TrackingConfig', 'TrackingError', 'StepResult', 'TrackResult', 'Tracker', 'register_pixels', 'surface_samples', 'model_masks', 'track_iter', 'track', 'STATUSES']
-
-STATUSES = ("tracked", "reinitialised", "uncertain", "failed")
-
-
-class TrackingError(MocapError):
-    """Tracking cannot start or continue (no first pose, bad input)."""
-
-
-@dataclass(frozen=True)
-class TrackingConfig:
-    """[tracking]: the tracker (paper Section 4)."""
-
-    #: cues to use, by name (core.tracking.cues registry): "displacement" predicts, "silhouette" and
-    #: "motion_residue" correct (the residue is off by default: on the synthetic
-    #: benchmark takes it made the joints 1.4-1.7 mm worse, see benchmarks/bench_tracking.py)
-    cues: tuple[str, ...] = ("displacement", "silhouette")
-    #: the tracker works on the images resized by this factor (flow, silhouettes, residue)
-    work_scale: float = 0.5
-    #: render the model at this fraction of the working size to register pixels
-    render_scale: float = 1.0
-    #: mesh resolution of each segment for rendering and silhouette samples
-    mesh_around: int = 16
-    mesh_along: int = 10
-    #: registered pixels kept per segment per camera
-    pixels_per_segment: int = 25
-    #: DIS optical-flow preset: "ultrafast", "fast" or "medium"
-    flow_preset: str = "ultrafast"
-    #: finest pyramid level of the flow (0 = full working size; -1 = the preset's own)
-    flow_finest_scale: int = 1
-    #: flow is computed in the body's bounding box widened by this, working pixels
-    flow_margin_px: float = 24.0
-    #: pixels whose flow is farther than this from their segment's affine model are dropped
-    flow_outlier_px: float = 1.5
-    #: masks with fewer interior pixels use their affine model instead of the raw flow
-    flow_min_pixels: int = 12
-    #: noise of a displacement, pixels
-    flow_sigma_px: float = 1.0
-    #: Gaussian smoothing of the grey images for the motion residue, pixels
-    smooth_sigma_px: float = 1.0
-    #: noise of the motion residue, grey levels
-    residue_sigma: float = 6.0
-    #: surface points tested against each silhouette, and outline points per camera
-    silhouette_points: int = 200
-    outline_points: int = 100
-    #: noise of the silhouette distances, pixels
-    silhouette_sigma_px: float = 1.0
-    #: weight of outline coverage relative to the inside term
-    coverage_weight: float = 1.0
-    #: outline points are matched to the model's rim again every this many iterations
-    rematch_every: int = 2
-    #: outline points farther than this from the model's rim are not matched, pixels
-    coverage_max_px: float = 30.0
-    #: rim points: |cos| between surface normal and camera ray below this
-    rim_cos: float = 0.3
-    #: Huber threshold of every cue, in its noise units
-    huber: float = 3.0
-    #: Gauss-Newton iterations of the prediction and of the correction
-    predict_iterations: int = 3
-    correct_iterations: int = 3
-    #: motion prior: whitened residual per radian (and per 0.1 m) of departure from the
-    #: prediction (correction) or from the pose at t (prediction)
-    prior_weight: float = 3.0
-    #: below this confidence (mean silhouette IoU) a frame is re-initialised or failed
-    min_confidence: float = 0.7
-    #: try the bottom-up stages when the confidence drops
-    reinitialise: bool = True
-    #: when the bottom-up stages give no pose: search headings of the standing model at
-    #: the visual hull's centre, fitted to the silhouettes (0 = never)
-    search_headings: int = 8
-    #: Gauss-Newton iterations per heading of that search
-    search_iterations: int = 25
-    #: frames between two such searches while the track stays lost
-    search_every: int = 10
-    #: the search's best heading faces the way the face is seen (core.tracking.facing): where the
-    #: head's skin, camera by camera, says the body is the other way round (correlation
-    #: below -face_min_r) the best heading facing the other way wins if its cue agrees
-    face_cue: bool = True
-    #: how decisive that cue must be (a correlation over the cameras, 0..1)
-    face_min_r: float = 0.4
-    #: while the poses are "uncertain" (below min_confidence, above min_pose_confidence),
-    #: frames between two re-initialisation attempts after one that found nothing (on
-    #: real footage every frame is uncertain and bottom-up keeps failing: half the time)
-    reinit_every: int = 10
-    #: in a frame below min_confidence, try each upper arm and thigh turned by this many
-    #: degrees (forwards, backwards, out, in), refined, and keep what explains the
-    #: silhouettes better (a limb the local correction cannot reach: an arm raised fast);
-    #: 0 = off
-    limb_search_deg: float = 0.0
-    #: Gauss-Newton iterations per such limb candidate
-    limb_search_iterations: int = 2
-    #: a camera's mask with fewer foreground pixels than this is unusable this frame
-    min_mask_pixels: int = 150
-    #: a pose below min_confidence but with at least this confidence is "uncertain"
-    #: (kept, and a first pose starts the track; re-initialisation keeps being tried),
-    #: lower is "failed"; real footage with poor silhouettes; 1.0 = never "uncertain"
-    min_pose_confidence: float = 0.3
-    #: track(): carve every frame's hull, pick the subject (core.vision.subject.select_subject,
-    #: chained frame to frame) and cut the masks to it (core.vision.subject.subject_masks: false
-    #: foreground and other persons out); frames where another person touches the subject
-    #: get the flag "touching" in poses.json
-    subject_masks: bool = True
-    #: track(): when the track only holds (``steady_frames`` frames in a row at
-    #: min_confidence or more) after a poorer start, or after a re-initialisation, the
-    #: start is tracked again backwards from there, and its frames take those poses unless
-    #: their mean confidence is more than 0.01 lower (a wrong first pose, e.g. the body
-    #: turned the wrong way round, that a re-initialisation corrected later); 0 = off
-    steady_frames: int = 8
-
-    def __post_init__(self):
-        known = available_cues()
-        bad = [c for c in self.cues if c not in known]
-        if bad:
-            raise ConfigError(f"[tracking] cues: unknown cue(s) {', '.join(bad)}; "
-                              f"registered cues: {', '.join(known)}")
-        if not self.cues:
-            raise ConfigError("[tracking] cues: choose at least one cue")
-        if not 0.1 <= self.render_scale <= 1.0:
-            raise ConfigError(f"[tracking] render_scale must be in [0.1, 1], got {self.render_scale}")
-        if not 0 <= self.face_min_r <= 1:
-            raise ConfigError(f"[tracking] face_min_r must be in [0, 1], got {self.face_min_r}")
-        if not 0.1 <= self.work_scale <= 1.0:
-            raise ConfigError(f"[tracking] work_scale must be in [0.1, 1], got {self.work_scale}")
-        if self.flow_preset not in ("ultrafast", "fast", "medium"):
-            raise ConfigError(f"[tracking] flow_preset must be ultrafast, fast or medium, got {self.flow_preset!r}")
-        for k in ("mesh_around", "mesh_along", "pixels_per_segment", "silhouette_points", "outline_points"):
-            if getattr(self, k) < 3:
-                raise ConfigError(f"[tracking] {k} must be >= 3, got {getattr(self, k)}")
-        for k in ("flow_sigma_px", "residue_sigma", "silhouette_sigma_px", "huber", "smooth_sigma_px",
-                  "flow_outlier_px"):
-            if not getattr(self, k) > 0:
-                raise ConfigError(f"[tracking] {k} must be > 0, got {getattr(self, k)}")
-        if self.predict_iterations < 0 or self.correct_iterations < 0:
-            raise ConfigError("[tracking] iteration counts must be >= 0")
-        if self.prior_weight < 0 or self.coverage_weight < 0:
-            raise ConfigError("[tracking] weights must be >= 0")
-        if not 0 <= self.min_confidence <= 1:
-            raise ConfigError(f"[tracking] min_confidence must be in [0, 1], got {self.min_confidence}")
-        if self.steady_frames < 0:
-            raise ConfigError(f"[tracking] steady_frames must be >= 0 (0 = off), got {self.steady_frames}")
-
-    def stages(self) -> dict[str, list[str]]:
-        known = available_cues()
-        return {s: [c for c in self.cues if known[c] == s] for s in ("predict", "correct")}
-
-
-# ----------------------------------------------------------------- geometry helpers
-def surface_samples(model: BodyModel, n_around: int = 16, n_along: int = 10) -> SurfaceSamples:
-    """Mesh vertices of every segment (poles dropped) with outward normals, local frames."""
-    segs, locs, nors = [], [], []
-    for i, (V, F) in enumerate(model.local_meshes(n_around, n_along)):
-        N = vertex_normals(V, F)
-        keep = np.arange(1, len(V) - 1)
-        segs.append(np.full(keep.size, i))
-        locs.append(V[keep])
-        nors.append(N[keep])
-    return SurfaceSamples(np.concatenate(segs), np.concatenate(locs), np.concatenate(nors))
-
-
-def _interior(label: np.ndarray) -> np.ndarray:
-    """Pixels whose 4 neighbours show the same segment."""
-    L = label
-    m = L >= 0
-    inner = m.copy()
-    inner[1:, :] &= L[1:, :] == L[:-1, :]
-    inner[:-1, :] &= L[:-1, :] == L[1:, :]
-    inner[:, 1:] &= L[:, 1:] == L[:, :-1]
-    inner[:, :-1] &= L[:, :-1] == L[:, 1:]
-    inner[0, :] = inner[-1, :] = False
-    inner[:, 0] = inner[:, -1] = False
-    return inner
-
-
-def register_pixels(model: BodyModel, rig, pose: Pose, config: "TrackingConfig" = None, *,
-                    seed: int = 0) -> tuple[list[CameraRegistration], list[np.ndarray]]:
-    """Register pixels to segments at ``pose`` (Section 4, step 1).
-
-    The model's meshes are rasterised into every camera at ``config.render_scale``; for up
-    to ``config.pixels_per_segment`` pixels of each segment's mask (a fixed-seed random
-    sample) the visible 3-D point is interpolated in its triangle and expressed in the
-    segment's frame, and reprojected with the full-size camera.
-
-    Returns
-    -------
-    registrations : list of CameraRegistration, one per camera
-    masks : list of (h, w) bool arrays, the model's mask in each camera at render scale
-    """
-    cfg = config or TrackingConfig()
-    mesh = model.mesh(pose, cfg.mesh_around, cfg.mesh_along)
-    T = model.forward_kinematics(pose)
-    rng = np.random.default_rng(seed)
-    regs, masks = [], []
-    K = cfg.pixels_per_segment
-    for cam in rig:
-        cs = cam.scaled(cfg.render_scale) if cfg.render_scale != 1.0 else cam
-        r = rasterize(cs, mesh.vertices, mesh.faces, mesh.face_segment)
-        L = r.label
-        masks.append(L >= 0)
-        rows, cols = np.nonzero(L >= 0)
-        if rows.size == 0:
-            regs.append(CameraRegistration(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 2)),
-                                           np.zeros(0, bool)))
-            continue
-        seg = L[rows, cols].astype(np.int64)
-        perm = rng.permutation(rows.size)
-        order = perm[np.argsort(seg[perm], kind="stable")]
-        s_sorted = seg[order]
-        first = np.searchsorted(s_sorted, s_sorted, side="left")
-        pick = order[(np.arange(order.size) - first) < K]
-        rows, cols, seg = rows[pick], cols[pick], seg[pick]
-        tri = mesh.faces[r.face[rows, cols]]
-        b = r.bary[rows, cols].astype(np.float64)
-        V = mesh.vertices
-        X = b[:, 0:1] * V[tri[:, 0]] + b[:, 1:2] * V[tri[:, 1]] + b[:, 2:3] * V[tri[:, 2]]
-        local = np.einsum("nji,nj->ni", T[seg, :3, :3], X - T[seg, :3, 3])
-        interior = _interior(L)[rows, cols]
-        regs.append(CameraRegistration(seg, local, cam.project(X), interior))
-    return regs, masks
-
-
-def model_masks(model: BodyModel, rig, pose: Pose, config: "TrackingConfig" = None) -> list[np.ndarray]:
-    """The model's silhouette in every camera at ``config.render_scale`` (bool arrays)."""
-    return register_pixels(model, rig, pose, config)[1]
-
-
-def _small_mask(mask: np.ndarray, shape) -> np.ndarray:
-    import cv2
-
-    h, w = shape
-    return cv2.resize(mask.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) > 0.5
-
-
-def _confidence(model_masks_c, masks_c, projector=None, posed=None, samples=None) -> float:
-    """How well the pose explains the silhouettes, in [0, 1] (0 without a usable mask).
-
-    The smaller of (a) the mean IoU of model and silhouette over the cameras with a usable
-    mask and (b) the worst segment's fraction of surface points that project inside the
-    silhouettes (within a pixel), so that one limb out of place shows even though it
-    hardly changes the IoU.
-    """
-    import cv2
-
-    ious, usable = [], []
-    for c, (mm, sm) in enumerate(zip(model_masks_c, masks_c)):
-        if sm is None:
-            continue
-        usable.append(c)
-        s = _small_mask(sm, mm.shape)
-        union = np.count_nonzero(mm | s)
-        ious.append(np.count_nonzero(mm & s) / union if union else 0.0)
-    if not ious:
-        return 0.0
-    conf = float(np.mean(ious))
-    if projector is not None and posed is not None and samples is not None:
-        X = posed.world(samples.segment, samples.local)
-        uv, z = projector.project_all(X)
-        inside = np.zeros((len(usable), len(X)))
-        k3 = np.ones((3, 3), np.uint8)
-        for k, c in enumerate(usable):
-            m = cv2.dilate(masks_c[c].astype(np.uint8), k3)
-            h, w = m.shape
-            ij = np.rint(uv[c]).astype(np.int64)
-            ok = (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h) & (z[c] > 0)
-            inside[k, ok] = m[ij[ok, 1], ij[ok, 0]]
-        frac = np.bincount(samples.segment, inside.mean(axis=0), minlength=len(SEGMENTS)) \
-            / np.maximum(np.bincount(samples.segment, minlength=len(SEGMENTS)), 1)
-        conf = min(conf, float(frac.min()))
-    return conf
-
-
-def _offset(ref: Pose, pose: Pose) -> np.ndarray:
-    """The increments (48,) that move ``ref`` to ``pose``."""
-    d = np.empty(N_PARAMS)
-    d[:3] = pose.root_translation - ref.root_translation
-    d[3:] = (Rotation.from_rotvec(np.array(ref.rotations)).inv() * Rotation.from_rotvec(np.array(pose.rotations))).as_rotvec().reshape(-1)
-    return d
-
-
-def _solve(model: BodyModel, pose: Pose, terms, ref: Pose, cfg: TrackingConfig, iterations: int) -> Pose:
-    """Robust Gauss-Newton (Levenberg-Marquardt damped) on the terms' residuals plus the
-    motion prior towards ``ref``."""
-    pw = np.full(N_PARAMS, cfg.prior_weight)
-    pw[:3] = cfg.prior_weight * 10.0  # per 0.1 m
-    pw2 = pw ** 2
-    for _ in range(iterations):
-        posed = PosedModel.of(model, pose)
-        H = np.zeros((N_PARAMS, N_PARAMS))
-        g = np.zeros(N_PARAMS)
-        for t in terms:
-            r, J = t.residuals(posed)
-            if r.size == 0:
-                continue
-            a = np.abs(r)
-            w = np.where(a <= t.huber, 1.0, t.huber / np.maximum(a, 1e-12))
-            Jw = J * w[:, None]
-            H += J.T @ Jw
-            g += Jw.T @ r
-        off = _offset(ref, pose)
-        H[np.diag_indices(N_PARAMS)] += pw2 + 1e-6 + 1e-3 * np.diag(H)
-        g += pw2 * off
-        try:
-            delta = -np.linalg.solve(H, g)
-        except np.linalg.LinAlgError:
-            break
-        # trust region: at most 0.25 rad per rotation and 0.1 m of translation per iteration
-        rot = delta[3:].reshape(-1, 3)
-        n = np.linalg.norm(rot, axis=1, keepdims=True)
-        delta[3:] = (rot * np.minimum(1.0, 0.25 / np.maximum(n, 1e-12))).reshape(-1)
-        nt = np.linalg.norm(delta[:3])
-        if nt > 0.1:
-            delta[:3] *= 0.1 / nt
-        pose = apply_increment(pose, delta)
-        if np.max(np.abs(delta)) < 1e-4:
-            break
-    return pose
 
 
 # ------------------------------------------------------------------------ the tracker
@@ -434,6 +123,8 @@ class Tracker:
         self._gray = self._smooth = self._reg = None
         self._last_search = -10 ** 9
         self._last_failed_reinit = -10 ** 9   # frame of the last re-initialisation that found nothing
+        self._reinit_misses = 0               # such attempts in a row
+        self._velocity = None                 # (48,) increments of the last step's motion
         self.last_frame: FrameData | None = None
 
     # -- inputs
@@ -480,9 +171,9 @@ class Tracker:
         term = SilhouetteCue(self.config).prepare(fd)
         if term is not None:
             n = iterations if iterations is not None else 3 * max(self.config.correct_iterations, 1)
-            pose = _solve(self.model, pose, [term], pose, self.config, n)
+            pose = solve_pose(self.model, pose, [term], pose, self.config, n)
         _, mm = register_pixels(self.model, self.rig, pose, self.config)
-        return pose, _confidence(mm, masks, self.projector, PosedModel.of(self.model, pose), self.samples)
+        return pose, pose_confidence(mm, masks, self.projector, PosedModel.of(self.model, pose), self.samples)
 
     def search(self, images, masks, voxels, *, frame: int = 0) -> tuple[Pose | None, float]:
         """A first pose without the bottom-up stages: the standing model at the centre of
@@ -528,6 +219,7 @@ class Tracker:
     def start(self, pose: Pose, images, *, frame: int = 0) -> None:
         """Set the pose of the first frame (and its images)."""
         self.pose = pose
+        self._velocity = None
         self._gray = self._images(images)
         self._smooth = _smooth(self._gray, self.config.smooth_sigma_px)
         self._reg, _ = register_pixels(self.model, self.rig, pose, self.config, seed=frame)
@@ -555,30 +247,47 @@ class Tracker:
         terms = [t for t in (c.prepare(fd) for c in self.predict_cues) if t is not None]
         t2 = time.perf_counter()
         sec["prepare_predict"] = t2 - t1
-        pred = _solve(self.model, prev, terms, prev, cfg, cfg.predict_iterations) if terms else prev
+        ref = prev
+        if self._velocity is not None and cfg.velocity_prior > 0:
+            ref = apply_increment(prev, cfg.velocity_prior * self._velocity)
+        pred = solve_pose(self.model, ref, terms, ref, cfg, cfg.predict_iterations) if terms else ref
         t3 = time.perf_counter()
         sec["predict"] = t3 - t2
         terms = [t for t in (c.prepare(fd) for c in self.correct_cues) if t is not None]
         t4 = time.perf_counter()
         sec["prepare_correct"] = t4 - t3
-        pose = _solve(self.model, pred, terms, pred, cfg, cfg.correct_iterations) if terms else pred
+        pose = solve_pose(self.model, pred, terms, pred, cfg, cfg.correct_iterations) if terms else pred
         t5 = time.perf_counter()
         sec["correct"] = t5 - t4
         reg, mm = register_pixels(self.model, self.rig, pose, cfg, seed=frame)
-        conf = _confidence(mm, masks, self.projector, PosedModel.of(self.model, pose), self.samples)
+        conf = pose_confidence(mm, masks, self.projector, PosedModel.of(self.model, pose), self.samples)
         t6 = time.perf_counter()
         sec["render"] = t6 - t5
         if conf < cfg.min_confidence and cfg.limb_search_deg > 0 and terms:
-            pose, conf, reg, mm = self._limb_search(pose, conf, reg, mm, terms, masks, frame)
+            from .limb_search import turn_limbs
+
+            pose, conf, reg, mm = turn_limbs(self, pose, conf, reg, mm, terms, masks, frame)
             sec["limb_search"] = time.perf_counter() - t6
+            t6 = time.perf_counter()
+        jumped = np.zeros(0, dtype=np.int64)
+        if cfg.hull_limb_search and terms and hull is not None:
+            from .limb_search import improve_limbs
+
+            searched = pose
+            pose, conf, reg, mm = improve_limbs(self, pose, conf, reg, mm, terms, masks, frame, hull(), base=pred,
+                                                iterations=cfg.correct_iterations)
+            jumped = np.flatnonzero(np.any(np.asarray(pose.rotations) != np.asarray(searched.rotations), axis=1))
+            sec["hull_limb_search"] = time.perf_counter() - t6
             t6 = time.perf_counter()
         status = "tracked"
         if conf < cfg.min_confidence:
             status = "uncertain" if conf >= cfg.min_pose_confidence else "failed"
             # an "uncertain" pose (real footage whose silhouettes cannot be matched better)
-            # tries the bottom-up stages again only every reinit_every frames after an
-            # attempt that found nothing; a "failed" one every frame
-            backoff = status == "uncertain" and frame - self._last_failed_reinit < cfg.reinit_every
+            # tries the bottom-up stages again only reinit_every frames after an attempt
+            # that found nothing, twice and four times that after two and three such
+            # attempts since the last that found something; a "failed" one every frame
+            wait = cfg.reinit_every * 2 ** min(max(self._reinit_misses - 1, 0), 2)
+            backoff = status == "uncertain" and abs(frame - self._last_failed_reinit) < wait
             if cfg.reinitialise and not backoff:
                 cand = self._reinitialise(pose, images, masks, bottom_up, frame) if bottom_up else None
                 if (cand is None or cand[1] < cfg.min_confidence) and hull is not None \
@@ -594,41 +303,20 @@ class Tracker:
                     pose, conf = cand
                     reg, mm = register_pixels(self.model, self.rig, pose, cfg, seed=frame)
                     status = "reinitialised"
+                    self._reinit_misses = 0
                 else:
                     self._last_failed_reinit = frame
+                    self._reinit_misses += 1
             sec["reinitialise"] = time.perf_counter() - t6
+        # the motion of this step, for the next prediction (not across a jump)
+        self._velocity = None if status == "reinitialised" else pose_offset(prev, pose)
+        if self._velocity is not None and jumped.size:
+            self._velocity.reshape(-1)[(3 + 3 * jumped[:, None] + np.arange(3)).reshape(-1)] = 0.0
         self.last_frame = fd
         self.pose = pose
         self._gray, self._smooth, self._reg = gray, smooth, reg
         sec["total"] = time.perf_counter() - t0
         return StepResult(frame, pose, self.model.joints(pose), conf, status, pred, sec)
-
-    #: segments whose turn moves a whole limb: upper arms and thighs
-    _LIMB_ROOTS = tuple(SEGMENTS.index(n) for n in ("r_upper_arm", "l_upper_arm", "r_thigh", "l_thigh"))
-
-    def _limb_search(self, pose, conf, reg, mm, terms, masks, frame):
-        """Each limb turned about its two axes across the limb (local x and y) by
-        +-``limb_search_deg``, refined with the correction's terms (prior at the
-        candidate itself), kept when the confidence rises."""
-        cfg = self.config
-        ang = np.deg2rad(cfg.limb_search_deg)
-        turns = [Rotation.from_rotvec(v) for v in
-                 (np.array([ang, 0, 0]), np.array([-ang, 0, 0]), np.array([0, ang, 0]), np.array([0, -ang, 0]))]
-        for seg in self._LIMB_ROOTS:
-            best = None
-            base = Rotation.from_rotvec(np.array(pose.rotations[seg], float))
-            for turn in turns:
-                rot = np.array(pose.rotations, float, copy=True)
-                rot[seg] = (base * turn).as_rotvec()
-                cand = Pose(np.asarray(pose.root_translation, float), rot)
-                cand = _solve(self.model, cand, terms, cand, cfg, cfg.limb_search_iterations)
-                r2, m2 = register_pixels(self.model, self.rig, cand, cfg, seed=frame)
-                c2 = _confidence(m2, masks, self.projector, PosedModel.of(self.model, cand), self.samples)
-                if c2 > conf + 0.005 and (best is None or c2 > best[1]):
-                    best = (cand, c2, r2, m2)
-            if best is not None:
-                pose, conf, reg, mm = best
-        return pose, conf, reg, mm
 
     def _reinitialise(self, pose, images, masks, bottom_up, frame):
         try:
@@ -748,7 +436,12 @@ def _track_one(tracker: Tracker, model: BodyModel, fi: FrameInput, initial_pose,
                     found = (None, 0.0)
                 if found[0] is not None and found[1] > conf:
                     pose, conf = found
-            need = min(tracker.config.min_confidence, tracker.config.min_pose_confidence)
+            cfg = tracker.config
+            if pose is not None and conf < cfg.min_confidence and cfg.hull_limb_search and fi.hull is not None:
+                from .limb_search import improve_first_pose
+
+                pose, conf = improve_first_pose(tracker, pose, conf, fi.images, fi.masks, fi.hull(), fi.frame)
+            need = min(cfg.min_confidence, cfg.min_pose_confidence)
             if pose is None or conf < need:
                 return StepResult(fi.frame, model.standing_pose(), nan_j, 0.0, "failed", None,
                                   {"total": time.perf_counter() - t0})

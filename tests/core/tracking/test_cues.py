@@ -11,7 +11,8 @@ from mocap.core.tracking.cues import _REGISTRY
 from mocap.core.tracking.cues.displacement import fit_affine_motion
 from mocap.core.errors import ConfigError
 from mocap.core.model.synthetic import motion, ring_rig
-from mocap.core.tracking.tracker import Tracker, TrackingConfig, _solve, register_pixels, surface_samples
+from mocap.core.tracking.solver import register_pixels, solve_pose, surface_samples
+from mocap.core.tracking.tracker import Tracker, TrackingConfig
 
 
 @pytest.fixture(scope="module")
@@ -202,5 +203,5 @@ def test_motion_residue_is_lowest_at_the_true_pose(scene):
     assert true < cost(poses[0])
     assert true < cost(poses[2].with_translation(poses[2].root_translation + [0.01, 0, 0]))
     # and Gauss-Newton on it from the pose at t moves towards t+1
-    moved = _solve(model, poses[0], [term], poses[0], cfg, 5)
+    moved = solve_pose(model, poses[0], [term], poses[0], cfg, 5)
     assert _mean_joint_error_mm(model, moved, poses[2]) < 0.6 * _mean_joint_error_mm(model, poses[0], poses[2])

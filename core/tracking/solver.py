@@ -1,0 +1,185 @@
+"""The pieces of a tracking step that other searches reuse (paper Section 4): pixels
+registered to the posed model's segments in every camera (:func:`register_pixels`), the
+model-silhouette confidence (:func:`pose_confidence`) and the pose solve over the cues'
+terms (:func:`solve_pose`).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..model.body_model import SEGMENTS, BodyModel, Pose
+from .cues import N_PARAMS, CameraRegistration, PosedModel, SurfaceSamples, apply_increment
+from ..model.render import rasterize, vertex_normals
+from .config import TrackingConfig
+
+
+# ----------------------------------------------------------------- geometry helpers
+def surface_samples(model: BodyModel, n_around: int = 16, n_along: int = 10) -> SurfaceSamples:
+    """Mesh vertices of every segment (poles dropped) with outward normals, local frames."""
+    segs, locs, nors = [], [], []
+    for i, (V, F) in enumerate(model.local_meshes(n_around, n_along)):
+        N = vertex_normals(V, F)
+        keep = np.arange(1, len(V) - 1)
+        segs.append(np.full(keep.size, i))
+        locs.append(V[keep])
+        nors.append(N[keep])
+    return SurfaceSamples(np.concatenate(segs), np.concatenate(locs), np.concatenate(nors))
+
+
+def _interior(label: np.ndarray) -> np.ndarray:
+    """Pixels whose 4 neighbours show the same segment."""
+    L = label
+    m = L >= 0
+    inner = m.copy()
+    inner[1:, :] &= L[1:, :] == L[:-1, :]
+    inner[:-1, :] &= L[:-1, :] == L[1:, :]
+    inner[:, 1:] &= L[:, 1:] == L[:, :-1]
+    inner[:, :-1] &= L[:, :-1] == L[:, 1:]
+    inner[0, :] = inner[-1, :] = False
+    inner[:, 0] = inner[:, -1] = False
+    return inner
+
+
+def register_pixels(model: BodyModel, rig, pose: Pose, config: "TrackingConfig" = None, *,
+                    seed: int = 0) -> tuple[list[CameraRegistration], list[np.ndarray]]:
+    """Register pixels to segments at ``pose`` (Section 4, step 1).
+
+    The model's meshes are rasterised into every camera at ``config.render_scale``; for up
+    to ``config.pixels_per_segment`` pixels of each segment's mask (a fixed-seed random
+    sample) the visible 3-D point is interpolated in its triangle and expressed in the
+    segment's frame, and reprojected with the full-size camera.
+
+    Returns
+    -------
+    registrations : list of CameraRegistration, one per camera
+    masks : list of (h, w) bool arrays, the model's mask in each camera at render scale
+    """
+    cfg = config or TrackingConfig()
+    mesh = model.mesh(pose, cfg.mesh_around, cfg.mesh_along)
+    T = model.forward_kinematics(pose)
+    rng = np.random.default_rng(seed)
+    regs, masks = [], []
+    K = cfg.pixels_per_segment
+    for cam in rig:
+        cs = cam.scaled(cfg.render_scale) if cfg.render_scale != 1.0 else cam
+        r = rasterize(cs, mesh.vertices, mesh.faces, mesh.face_segment)
+        L = r.label
+        masks.append(L >= 0)
+        rows, cols = np.nonzero(L >= 0)
+        if rows.size == 0:
+            regs.append(CameraRegistration(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 2)),
+                                           np.zeros(0, bool)))
+            continue
+        seg = L[rows, cols].astype(np.int64)
+        perm = rng.permutation(rows.size)
+        order = perm[np.argsort(seg[perm], kind="stable")]
+        s_sorted = seg[order]
+        first = np.searchsorted(s_sorted, s_sorted, side="left")
+        pick = order[(np.arange(order.size) - first) < K]
+        rows, cols, seg = rows[pick], cols[pick], seg[pick]
+        tri = mesh.faces[r.face[rows, cols]]
+        b = r.bary[rows, cols].astype(np.float64)
+        V = mesh.vertices
+        X = b[:, 0:1] * V[tri[:, 0]] + b[:, 1:2] * V[tri[:, 1]] + b[:, 2:3] * V[tri[:, 2]]
+        local = np.einsum("nji,nj->ni", T[seg, :3, :3], X - T[seg, :3, 3])
+        interior = _interior(L)[rows, cols]
+        regs.append(CameraRegistration(seg, local, cam.project(X), interior))
+    return regs, masks
+
+
+def model_masks(model: BodyModel, rig, pose: Pose, config: "TrackingConfig" = None) -> list[np.ndarray]:
+    """The model's silhouette in every camera at ``config.render_scale`` (bool arrays)."""
+    return register_pixels(model, rig, pose, config)[1]
+
+
+def _small_mask(mask: np.ndarray, shape) -> np.ndarray:
+    import cv2
+
+    h, w = shape
+    return cv2.resize(mask.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) > 0.5
+
+
+def pose_confidence(model_masks_c, masks_c, projector=None, posed=None, samples=None) -> float:
+    """How well the pose explains the silhouettes, in [0, 1] (0 without a usable mask).
+
+    The smaller of (a) the mean IoU of model and silhouette over the cameras with a usable
+    mask and (b) the worst segment's fraction of surface points that project inside the
+    silhouettes (within a pixel), so that one limb out of place shows even though it
+    hardly changes the IoU.
+    """
+    import cv2
+
+    ious, usable = [], []
+    for c, (mm, sm) in enumerate(zip(model_masks_c, masks_c)):
+        if sm is None:
+            continue
+        usable.append(c)
+        s = _small_mask(sm, mm.shape)
+        union = np.count_nonzero(mm | s)
+        ious.append(np.count_nonzero(mm & s) / union if union else 0.0)
+    if not ious:
+        return 0.0
+    conf = float(np.mean(ious))
+    if projector is not None and posed is not None and samples is not None:
+        X = posed.world(samples.segment, samples.local)
+        uv, z = projector.project_all(X)
+        inside = np.zeros((len(usable), len(X)))
+        k3 = np.ones((3, 3), np.uint8)
+        for k, c in enumerate(usable):
+            m = cv2.dilate(masks_c[c].astype(np.uint8), k3)
+            h, w = m.shape
+            ij = np.rint(uv[c]).astype(np.int64)
+            ok = (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h) & (z[c] > 0)
+            inside[k, ok] = m[ij[ok, 1], ij[ok, 0]]
+        frac = np.bincount(samples.segment, inside.mean(axis=0), minlength=len(SEGMENTS)) \
+            / np.maximum(np.bincount(samples.segment, minlength=len(SEGMENTS)), 1)
+        conf = min(conf, float(frac.min()))
+    return conf
+
+
+def pose_offset(ref: Pose, pose: Pose) -> np.ndarray:
+    """The increments (48,) that move ``ref`` to ``pose``."""
+    d = np.empty(N_PARAMS)
+    d[:3] = pose.root_translation - ref.root_translation
+    d[3:] = (Rotation.from_rotvec(np.array(ref.rotations)).inv() * Rotation.from_rotvec(np.array(pose.rotations))).as_rotvec().reshape(-1)
+    return d
+
+
+def solve_pose(model: BodyModel, pose: Pose, terms, ref: Pose, cfg: TrackingConfig, iterations: int) -> Pose:
+    """Robust Gauss-Newton (Levenberg-Marquardt damped) on the terms' residuals plus the
+    motion prior towards ``ref``."""
+    pw = np.full(N_PARAMS, cfg.prior_weight)
+    pw[:3] = cfg.prior_weight * 10.0  # per 0.1 m
+    pw2 = pw ** 2
+    for _ in range(iterations):
+        posed = PosedModel.of(model, pose)
+        H = np.zeros((N_PARAMS, N_PARAMS))
+        g = np.zeros(N_PARAMS)
+        for t in terms:
+            r, J = t.residuals(posed)
+            if r.size == 0:
+                continue
+            a = np.abs(r)
+            w = np.where(a <= t.huber, 1.0, t.huber / np.maximum(a, 1e-12))
+            Jw = J * w[:, None]
+            H += J.T @ Jw
+            g += Jw.T @ r
+        off = pose_offset(ref, pose)
+        H[np.diag_indices(N_PARAMS)] += pw2 + 1e-6 + 1e-3 * np.diag(H)
+        g += pw2 * off
+        try:
+            delta = -np.linalg.solve(H, g)
+        except np.linalg.LinAlgError:
+            break
+        # trust region: at most 0.25 rad per rotation and 0.1 m of translation per iteration
+        rot = delta[3:].reshape(-1, 3)
+        n = np.linalg.norm(rot, axis=1, keepdims=True)
+        delta[3:] = (rot * np.minimum(1.0, 0.25 / np.maximum(n, 1e-12))).reshape(-1)
+        nt = np.linalg.norm(delta[:3])
+        if nt > 0.1:
+            delta[:3] *= 0.1 / nt
+        pose = apply_increment(pose, delta)
+        if np.max(np.abs(delta)) < 1e-4:
+            break
+    return pose
