@@ -47,6 +47,10 @@ def drain(gen):
             return stop.value
 
 
+#: the first Blender whose bundled glTF exporter writes a retargeted character right (4.2 does not)
+GLTF_RETARGET_MIN = (4, 5, 0)
+
+
 def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_path=None,
               stature: float = 1.75, build: float = 1.0, outputs=OUTPUTS, frame_start: int = 1,
               bvh_up: str = 'Y', show_footage: bool = True, reset: bool = True,
@@ -158,9 +162,17 @@ def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_pat
         # skeleton, as game engines take it; a plain armature with all its bones
         deform_only = retarget_ops._constrained(char)
         for fmt, write in (("glb", export.export_glb), ("fbx", export.export_fbx)):
-            if fmt in outputs:
-                result[f"{fmt}_retargeted"] = write(context, out_dir / f"{basename}_retargeted.{fmt}", char, meshes,
-                                                    deform_only=deform_only)
+            if fmt not in outputs:
+                continue
+            if fmt == "glb" and bpy.app.version < GLTF_RETARGET_MIN:
+                # the glTF exporter bundled with Blender 4.2 writes an appended character's
+                # retargeted action as clashing strips that re-import as the rest pose, and
+                # a control rig's deform skeleton 90 deg off or not at all (it crashed once)
+                result["glb_retargeted"] = (f"not written: Blender {bpy.app.version_string}'s glTF exporter "
+                                            "mis-exports a retargeted character; use Blender 4.5+ or the FBX")
+                continue
+            result[f"{fmt}_retargeted"] = write(context, out_dir / f"{basename}_retargeted.{fmt}", char, meshes,
+                                                deform_only=deform_only)
     if "blend" in outputs:
         path = (out_dir / f"{basename}.blend").resolve()
         bpy.ops.wm.save_as_mainfile(filepath=str(path), check_existing=False, relative_remap=False)

@@ -236,8 +236,10 @@ def test_headless_bake_onto_a_character_blend(ext, scene, tmp_path):
     out = tmp_path / "out"
     assert main(["bake", "--poses", str(poses), "--out", str(out), "--outputs", "blend,glb,fbx",
                  "--target", str(rig), "--map", "mixamo"]) == 0
-    for name in ("take.blend", "take.glb", "take.fbx", "take_retargeted.glb", "take_retargeted.fbx"):
+    gltf_ok = bpy.app.version >= ext.headless.GLTF_RETARGET_MIN    # else not written (4.2's exporter)
+    for name in ("take.blend", "take.glb", "take.fbx", "take_retargeted.fbx") + (("take_retargeted.glb",) * gltf_ok):
         assert (out / name).is_file(), name
+    assert (out / "take_retargeted.glb").is_file() == gltf_ok
     bpy.ops.wm.open_mainfile(filepath=str(out / "take.blend"))
     sc = bpy.context.scene
     char = sc.objects["Character"]
@@ -250,7 +252,7 @@ def test_headless_bake_onto_a_character_blend(ext, scene, tmp_path):
     for f in frames:
         sc.frame_set(f)
         want[f] = {t: np.array(char.matrix_world @ char.pose.bones[t].head) for t in bones.values()}
-    for fmt in ("fbx", "glb"):
+    for fmt in ("fbx", "glb")[:1 + gltf_ok]:
         bpy.ops.wm.read_homefile(use_empty=True)
         sc = bpy.context.scene
         sc.render.fps, sc.render.fps_base = 30, 1.0

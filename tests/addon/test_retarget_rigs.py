@@ -219,7 +219,12 @@ def test_headless_bake_onto_the_generated_rig_exports_its_deform_skeleton(ext, s
         S, T = _world(src), _world(rig)
         want[f] = ({s: S[s][1][:3, 1] for s, _ in pairs},
                    {b.name: T[b.name][1][:3, 3] for b in rig.data.bones if b.use_deform})
-    for fmt in ("glb", "fbx"):
+    formats = ("glb", "fbx")
+    if bpy.app.version < ext.headless.GLTF_RETARGET_MIN:
+        # that Blender's glTF exporter mis-exports a retargeted character: not written
+        assert not (out / "take_retargeted.glb").exists()
+        formats = ("fbx",)
+    for fmt in formats:
         bpy.ops.wm.read_homefile(use_empty=True)
         sc = bpy.context.scene
         sc.render.fps, sc.render.fps_base = 30, 1.0
