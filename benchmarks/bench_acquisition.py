@@ -136,11 +136,7 @@ def run(quick: bool = False) -> dict:
     t0 = time.perf_counter()
     results = [bottom_up(voxelize_body(est, p, h)[0]) for p in poses]
     acq2 = acquire(results, AcquisitionConfig(min_key_frames=min(5, len(poses))))
-    diffs = []
-    for k, p in zip(acq2.key_frames, acq2.poses):
-        a, b = joint_angles_deg(poses[k]), joint_angles_deg(p)
-        diffs.append([abs((a[n] - b[n] + 180.0) % 360.0 - 180.0) for n in JOINT_ANGLES])
-    D = np.array(diffs)
+    D = angle_errors_deg(poses, acq2)
     out["acq_angle_mean_deg"] = float(D.mean())
     out["acq_angle_median_deg"] = float(np.median(D))
     out["acq_angle_worst_mean_deg"] = float(D.mean(axis=0).max())
@@ -153,6 +149,16 @@ def run(quick: bool = False) -> dict:
     out["acq_protocol_bone_length_error_mm"] = float(e2["bones"].max() * 1000)
     out.update(_lm_versus_scipy(results, AcquisitionConfig(min_key_frames=min(5, len(poses))), poses))
     return out
+
+
+def angle_errors_deg(poses, acq) -> np.ndarray:
+    """(key frames, JOINT_ANGLES) |angle differences| (deg, wrapped) between the true poses
+    and an acquisition's key-frame poses."""
+    diffs = []
+    for k, p in zip(acq.key_frames, acq.poses):
+        a, b = joint_angles_deg(poses[k]), joint_angles_deg(p)
+        diffs.append([abs((a[n] - b[n] + 180.0) % 360.0 - 180.0) for n in JOINT_ANGLES])
+    return np.array(diffs)
 
 
 def _lm_versus_scipy(results, config, poses, repeats: int = 3) -> dict:
@@ -179,8 +185,7 @@ def _lm_versus_scipy(results, config, poses, repeats: int = 3) -> dict:
         ours.append(once(False)[0])
         dt, acq_s = once(True)
         theirs.append(dt)
-    D = [abs((joint_angles_deg(poses[k])[n] - joint_angles_deg(p)[n] + 180.0) % 360.0 - 180.0)
-         for k, p in zip(acq_s.key_frames, acq_s.poses) for n in JOINT_ANGLES]
+    D = angle_errors_deg(poses, acq_s)
     return {"acq_lm_seconds": float(np.median(ours)), "acq_lm_scipy_seconds": float(np.median(theirs)),
             "acq_lm_speedup_vs_scipy": float(np.median(theirs) / np.median(ours)),
             "acq_lm_scipy_angle_mean_deg": float(np.mean(D))}
