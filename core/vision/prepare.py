@@ -45,7 +45,19 @@ def background_models(take, cfg: Config, *, extra_takes=(), scale: float = 1.0, 
                              f"{', '.join(missing)}; add background/<camera>.png for each camera or remove them all")
         models = [BackgroundModel.from_plates(_fit(take.plate(c.name), c, scale), camera=c.name, config=sil_cfg)
                   for c in take.rig]
-        return with_region(models), "from the background plates"
+        how = "from the background plates"
+        if sil_cfg.plate_residual_frames > 0:
+            from .background import read_take_frames
+            from .plate_residuals import calibrate_to_frames
+
+            frames = read_take_frames(take, scale, sil_cfg.plate_residual_frames, fit=_fit)
+            models, measured = calibrate_to_frames(models, frames)
+            raised = [m for m in models if m.config.misregistration_px > sil_cfg.misregistration_px]
+            if raised:
+                how += (f" (misregistration {min(m.config.misregistration_px for m in raised):.2f}-"
+                        f"{max(m.config.misregistration_px for m in raised):.2f} px measured on "
+                        f"{len(raised)} camera(s): a lossy video)")
+        return with_region(models), how
     from .background import estimate_background, read_take_frames
 
     takes = [take, *extra_takes]

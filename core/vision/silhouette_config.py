@@ -32,6 +32,11 @@ class SilhouetteConfig:
     misregistration_px : float
         Camera jitter tolerated, in pixels: each pixel's sigma grows by this times the
         background's gradient there.  Default 0.1.
+    plate_residual_frames : int
+        With background plates, this many frames of the take measure each camera's
+        misregistration (a lossy video's ringing and blur at the plate's edges,
+        :mod:`mocap.core.vision.plate_residuals`); it raises ``misregistration_px`` where
+        the frames need more (up to 1 px).  0 turns it off.  Default 6.
     background_threshold : float
         A pixel whose every channel is within this many sigma of the gain-compensated
         background is background, whatever its neighbours; only the others can become
@@ -108,6 +113,7 @@ class SilhouetteConfig:
 
     noise_floor: float = 1.5
     misregistration_px: float = 0.1
+    plate_residual_frames: int = 6
     background_threshold: float = 2.5
     foreground_threshold: float = 5.0
     chroma_tolerance: float = 0.01
@@ -151,7 +157,8 @@ class SilhouetteConfig:
                 bad(f.name, "expected a number")
             if not math.isfinite(float(v)) or float(v) < 0:
                 bad(f.name, "expected a finite number >= 0")
-        for name in ("window_px", "open_px", "close_px", "min_component_area", "refine_window_px"):
+        for name in ("window_px", "open_px", "close_px", "min_component_area", "refine_window_px",
+                     "plate_residual_frames"):
             v = getattr(self, name)
             if float(v) != int(v):
                 bad(name, "expected a whole number of pixels")
