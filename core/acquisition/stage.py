@@ -354,16 +354,26 @@ def _view(bu, prep, fr, centres: np.ndarray) -> tuple:
     return np.packbits(edge, axis=1), centres, grow
 
 
-def stature_from_hull_heights(heights_m) -> float:
+def stature_from_hull_heights(heights_m, window_m: float = 0.02) -> float:
     """The subject's stature from the vertical extents of its visual hull (metres): the
-    90th percentile over frames (a hull is hardly taller than the standing body, the head's
-    top and the soles bound it, but often shorter: bending, crouching, a head the carving
-    lost), limited to 1.4 .. 2.1 m."""
+    mean of the most frames whose heights lie within ``window_m`` of each other (the
+    standing frames; ties go to the window nearest the median), limited to 1.4 .. 2.1 m.
+
+    A hull is as tall as the standing body where the head's top and the soles bound it,
+    taller with the arms raised overhead, shorter when bending or crouching; a
+    range-of-motion take has all three (the 90th percentile, used before, took a
+    1.62 m subject with its arms up for 1.92 m), and the standing frames agree with each
+    other within a voxel or two."""
     h = np.asarray(heights_m, dtype=np.float64)
-    h = h[np.isfinite(h) & (h > 0.5)]
+    h = np.sort(h[np.isfinite(h) & (h > 0.5)])
     if h.size == 0:
         return 1.75
-    return float(np.clip(np.percentile(h, 90), 1.4, 2.1))
+    lo = np.searchsorted(h, h - window_m, side="left")
+    hi = np.searchsorted(h, h + window_m, side="right")
+    count = hi - lo
+    best = np.flatnonzero(count == count.max())
+    i = best[np.argmin(np.abs(h[best] - np.median(h)))]
+    return float(np.clip(h[lo[i]:hi[i]].mean(), 1.4, 2.1))
 
 
 def fallback_acquisition(heights_m, results: Sequence, n_registered: int) -> Acquisition:

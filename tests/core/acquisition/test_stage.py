@@ -100,8 +100,10 @@ def test_fallback_is_the_average_body_at_the_hull_height_and_says_so(tmp_path):
     from mocap.core.acquisition.stage import fallback_acquisition, stature_from_hull_heights
 
     h = [1.78, 1.80, 1.79, 1.20, 1.30, 1.81, 1.25]        # crouching frames
-    assert abs(stature_from_hull_heights(h) - float(np.percentile(h, 90))) < 1e-12
-    assert 1.79 < stature_from_hull_heights(h) < 1.81
+    assert stature_from_hull_heights(h) == pytest.approx(np.mean([1.78, 1.79, 1.80, 1.81]))
+    # a range-of-motion take: standing, arms overhead, bending, crouching
+    rom = [1.62, 1.62, 1.92, 1.61, 1.94, 1.63, 2.0, 1.56, 1.34, 1.62, 1.26, 1.42, 1.62]
+    assert stature_from_hull_heights(rom) == pytest.approx(1.62, abs=0.01)
     assert stature_from_hull_heights([2.6, 2.7, 2.5]) == 2.1   # limited to a human range
     assert stature_from_hull_heights([]) == 1.75
     acq = fallback_acquisition(h, [None, None], 0)
