@@ -2,10 +2,18 @@
 
 Each shared acquisition take (a clothed, skinned human mesh in 20 static key poses, 8
 cameras at 648 x 484, background plates) goes through ``mocap acquire``'s code path
-(:func:`core.run.takes.acquire_take`) with the default configuration, no fallback:
+(:func:`core.run.run.acquire_to`: the key-frame acquisition, the bone lengths fitted to
+the silhouettes, the girths of an average body refined) with the default configuration,
+no fallback:
 
-* ``acq_dev_registered_<take>``: frames that bottom-up registered (of those examined,
-  ``acq_dev_examined_<take>``); ``acq_dev_registered_min``: the fewest over the takes;
+* ``acq_dev_registered_<take>``: frames registered (of those examined,
+  ``acq_dev_examined_<take>``): by the model's fit to the silhouettes
+  (:mod:`core.tracking.bone_lengths`) where it ran, else by bottom-up;
+  ``acq_dev_registered_min``: the fewest over the takes;
+  ``acq_dev_bottomup_registered_<take>``: those bottom-up registered;
+  ``acq_dev_registered_right_<take>``: registered frames whose pose is right (mean joint
+  error under 100 mm against ``ground_truth/joints.csv``, or under 100 mm with left and
+  right swapped: the silhouettes cannot tell them apart, and either gives the lengths);
 * ``acq_dev_stature_error_mm_<take>``, ``acq_dev_stature_error_max_mm``: |acquired stature -
   ``ground_truth/subject.json`` height|;
 * ``acq_dev_bone_error_max_mm_<take>``, ``acq_dev_bone_error_max_mm``: the worst of the
@@ -42,7 +50,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from mocap.core.acquisition.config import AcquisitionError  # noqa: E402
-from mocap.core.run.takes import acquire_take  # noqa: E402
+from mocap.core.run.run import acquire_to  # noqa: E402
 from mocap.core.model.body_model import Pose  # noqa: E402
 from mocap.core.io.joints import JOINTS  # noqa: E402
 
@@ -72,7 +80,11 @@ def score_take(take: Path) -> dict:
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         try:
-            acq = acquire_take(take, tmp, progress=False)
+            acq, _path = acquire_to(take, Path(tmp) / "acq")
+            info = json.loads((Path(tmp) / "acq" / "acquisition.json").read_text())
+            from mocap.core.model.body_model import BodyModel
+
+            model = BodyModel.load_json(Path(_path))
         except AcquisitionError as exc:
             # "... found N of M frames." is the count the user sees
             import re
@@ -87,10 +99,15 @@ def score_take(take: Path) -> dict:
         out[f"acq_dev_bone_error_max_mm_{name}"] = math.nan
         out[f"acq_dev_bone_error_mean_mm_{name}"] = math.nan
         return out
+    out[f"acq_dev_bottomup_registered_{name}"] = int(acq.n_registered)
     out[f"acq_dev_registered_{name}"] = int(acq.n_registered)
     out[f"acq_dev_examined_{name}"] = int(acq.n_frames)
-    out[f"acq_dev_stature_error_mm_{name}"] = 1000 * abs(acq.model.stature - truth["height_m"])
-    ours = model_lengths(acq.model)
+    bl = info.get("bone_lengths")
+    if bl is not None:
+        out[f"acq_dev_registered_{name}"] = int(sum(bl["registered"]))
+        out[f"acq_dev_registered_right_{name}"] = registered_right(take, model, bl)
+    out[f"acq_dev_stature_error_mm_{name}"] = 1000 * abs(model.stature - truth["height_m"])
+    ours = model_lengths(model)
     err = {k: 1000 * abs(ours[k] - truth["segment_lengths_m"][k]) for k in LENGTHS}
     worst = max(err, key=err.get)
     out[f"acq_dev_bone_error_max_mm_{name}"] = err[worst]
@@ -98,6 +115,23 @@ def score_take(take: Path) -> dict:
     out[f"acq_dev_bone_error_mean_mm_{name}"] = float(np.mean(list(err.values())))
     out["_bu"] = bottom_up_joint_errors(take, acq)
     return out
+
+
+def registered_right(take: Path, model, bl: dict) -> int:
+    """How many of the frames the silhouettes registered have the right pose: the fitted
+    model's joints within 100 mm on average of the truth, as they are or with left and
+    right swapped.  The fit's poses are re-made here from ``bl`` (acquisition.json's
+    "bone_lengths"): its ``poses`` key holds them."""
+    truth = read_truth_joints(take)
+    swap = [JOINTS.index(n.replace("r_", "#").replace("l_", "r_").replace("#", "l_")) for n in JOINTS]
+    n = 0
+    for f, ok, p in zip(bl["frames"], bl["registered"], bl.get("poses", [])):
+        if not ok or p is None or f not in truth:
+            continue
+        J = model.joints(Pose.from_dict(p))
+        e = min(np.linalg.norm(J - truth[f], axis=1).mean(), np.linalg.norm(J[swap] - truth[f], axis=1).mean())
+        n += int(e < 0.1)
+    return n
 
 
 #: (proximal, distal) joints of the limbs whose distal joint's along-bone bias is reported

@@ -69,8 +69,10 @@ class Acquisition:
     initial_model: BodyModel | None = None
     skeleton_poses: list = field(default_factory=list)
     n_registered: int = 0
-    #: "acquired" (paper Section 3) or "default" (too few registered frames: the average
+    #: "acquired" (paper Section 3), "default" (too few registered frames: the average
     #: body at the stature measured from the hull height, :func:`fallback_acquisition`)
+    #: or "silhouettes" (that average body with its stature and bone lengths then fitted
+    #: to the silhouettes: :mod:`mocap.core.tracking.bone_lengths`)
     method: str = "acquired"
 
     def write(self, out_dir) -> dict:
@@ -105,6 +107,14 @@ class Acquisition:
                      f"stature {self.stature_m * 1000:.0f} mm measured from the subject's hull height"]
             for reason, c in sorted(self.rejected.items(), key=lambda kv: -kv[1]):
                 lines.append(f"  rejected {c:4d}: {reason}")
+            return "\n".join(lines)
+        if self.method == "silhouettes":
+            lines = [f"model acquired from the silhouettes: bottom-up registered {self.n_registered} of "
+                     f"{self.n_frames} frames examined, too few for the key-frame acquisition; the average "
+                     f"body's shape with its stature ({self.model.stature * 1000:.0f} mm) and bone lengths "
+                     "fitted to the silhouettes"]
+            for reason, c in sorted(self.rejected.items(), key=lambda kv: -kv[1]):
+                lines.append(f"  rejected by bottom-up {c:4d}: {reason}")
             return "\n".join(lines)
         lines = [f"model acquisition: {len(self.key_frames)} key frames used of {self.n_frames} "
                  f"frames examined ({self.n_registered} registered by bottom-up; {n_rej} rejected)"]

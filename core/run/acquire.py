@@ -1,6 +1,9 @@
-"""The take's body model: the paper's acquisition, and where it fell back on the average
-body (too few registered frames), that body's girths fitted to the silhouettes of a first
-tracking pass with the background corrected behind the subject.
+"""The take's body model: the paper's acquisition; then its stature and bone lengths
+fitted to the silhouettes of the frames it examined (``[bone_lengths]``,
+:mod:`mocap.core.tracking.bone_lengths`), starting from the average body where bottom-up
+registered too few frames; and where the model is the average body's, its girths fitted
+to the silhouettes of a first tracking pass with the background corrected behind the
+subject.
 """
 from __future__ import annotations
 
@@ -12,34 +15,117 @@ import numpy as np
 from ..config import Config
 from .staging import stage_progress
 
-__all__ = ["acquire_and_refine", "refine_default_model"]
+__all__ = ["acquire_and_refine", "refine_default_model", "fit_lengths"]
 
 
 def acquire_and_refine(prep, cfg: Config, folder: Path, progress=None):
     """The take's body model: the acquisition (:func:`mocap.core.acquisition.stage.acquire_prepared`,
-    written into ``folder``: model.json, key-frame poses, report pictures), and where it
-    fell back on the average body, its girths refined (:func:`refine_default_model`;
-    ``model.json`` then holds the refined model).  Returns (Acquisition, the model, the
-    summary dict: the acquisition's, with "refinement", the background models: those the
-    refinement corrected behind the subject, else ``prep.models``)."""
+    written into ``folder``: model.json, key-frame poses, report pictures), its bone
+    lengths fitted to the silhouettes (:func:`fit_lengths`, where ``[bone_lengths]
+    enabled``), and where it fell back on the average body, its girths refined
+    (:func:`refine_default_model`; ``model.json`` then holds the refined model).
+
+    With ``[bone_lengths]`` enabled, too few frames registered by bottom-up no longer
+    stop the acquisition: the average body at the hull's stature is the start, and only
+    when the silhouettes register too few frames either (and ``[acquisition]
+    fallback_default_model`` is off) does it stop, saying both counts.
+
+    Returns (Acquisition, the model, the summary dict: the acquisition's, with
+    "bone_lengths" and "refinement", the background models: those the refinement
+    corrected behind the subject, else ``prep.models``)."""
+    from ..acquisition.config import AcquisitionError
     from ..acquisition.stage import acquire_prepared
 
     refine = cfg.refinement.enabled
-    acq = acquire_prepared(prep, cfg.acquisition, progress=stage_progress(progress, 0.0, 0.8 if refine else 1.0))
-    acq.write(folder)
+    lengths = cfg.bone_lengths.enabled
+    acfg = cfg.acquisition
+    if lengths and not acfg.fallback_default_model:
+        acfg = replace(acfg, fallback_default_model=True)
+    hi = 0.4 if lengths else (0.8 if refine else 1.0)
+    acq = acquire_prepared(prep, acfg, progress=stage_progress(progress, 0.0, hi))
     model, info, models = acq.model, acq.summary_dict(), list(prep.models)
-    if acq.method == "default" and refine:
+    notes = []
+    if lengths:
+        fit = fit_lengths(prep, acq, cfg, stage_progress(progress, hi, 0.8 if refine else 1.0))
+        info["bone_lengths"] = fit.summary_dict()
+        if acq.method == "default" and fit.model is fit.initial_model and not cfg.acquisition.fallback_default_model:
+            from ..acquisition.stage import _rejections, _too_few
+
+            err = _too_few(acq.n_registered, acq.n_frames, cfg.acquisition.min_key_frames,
+                           _rejections(getattr(acq, "_results", [])), where=f"{Path(str(prep.take.path))}: ")
+            raise AcquisitionError(f"{err}\nThe silhouettes did not make up for it: {fit.message}.")
+        model = fit.model
+        notes.append(fit.message)
+        if acq.method == "default" and model is not fit.initial_model:
+            new = replace(acq, method="silhouettes", model=model, stature_m=model.stature)
+            for a in ("_results", "_prep", "_config"):       # what the report reads
+                if hasattr(acq, a):
+                    object.__setattr__(new, a, getattr(acq, a))
+            acq = new
+    acq.write(folder)
+    if model is not acq.model:
+        model.save_json(Path(folder) / "model.json")
+        write_length_report(fit, prep, Path(folder) / "report")
+    if acq.method in ("default", "silhouettes") and refine:
         ref = refine_default_model(prep, model, cfg, stage_progress(progress, 0.8, 1.0))
         model = ref.model
         model.save_json(Path(folder) / "model.json")
         info["refinement"] = ref.summary_dict()
         if ref.background is not None:
             models = list(ref.background)
-        txt = Path(folder) / "summary.txt"
-        if txt.is_file():
-            lines = [ref.background_line, ref.message] if ref.background is not None else [ref.message]
-            txt.write_text(txt.read_text().rstrip("\n") + "\n" + "\n".join(lines) + "\n")
+        notes += [ref.background_line, ref.message] if ref.background is not None else [ref.message]
+    txt = Path(folder) / "summary.txt"
+    if notes and txt.is_file():
+        txt.write_text(txt.read_text().rstrip("\n") + "\n" + "\n".join(notes) + "\n")
     return acq, model, info, models
+
+
+def fit_lengths(prep, acq, cfg: Config, progress=None):
+    """The acquired (or average) body's stature and bone lengths fitted to the
+    silhouettes of up to ``[bone_lengths] frames`` of the frames the acquisition examined
+    (:func:`mocap.core.tracking.bone_lengths.fit_bone_lengths`; their bottom-up results
+    give a second start for each frame's pose).  Returns its BoneLengthFit."""
+    from dataclasses import replace as dc_replace
+
+    from ..bottomup.frames import frame_stages
+    from ..tracking.bone_lengths import fit_bone_lengths, progress_steps, spread
+
+    bcfg = cfg.bone_lengths
+    examined = cfg.acquisition.frames_to_examine(prep.frames)
+    results = list(getattr(acq, "_results", []) or [None] * len(examined))
+    by_frame = dict(zip(examined, results))
+    chosen = spread(examined, bcfg.frames)
+    total = progress_steps(len(chosen), bcfg)
+    done = [0]
+
+    def step(n=1):
+        done[0] += n
+        if progress is not None:
+            progress(min(done[0] / total, 1.0), "bone lengths from the silhouettes")
+
+    frames = [dc_replace(fr, bottom_up=by_frame.get(fr.frame)) for fr in frame_stages(prep, chosen, bottom_up=False)]
+    return fit_bone_lengths(acq.model, prep.rig, frames, bcfg, cfg.tracking, floor_z_m=cfg.visual_hull.floor_z_m,
+                            progress=step)
+
+
+def write_length_report(fit, prep, folder: Path) -> None:
+    """``bone_lengths_profiles.png`` (mean IoU over each trial length) and the fitted
+    model over the images of a few registered frames (``bone_lengths_model_NNNNNN.png``)."""
+    from ..io.images import save_png
+    from ..tracking.bone_lengths import plot_profiles
+    from ..acquisition.report import model_over_images
+
+    folder.mkdir(parents=True, exist_ok=True)
+    if fit.profiles:
+        plot_profiles(fit, folder / "bone_lengths_profiles.png")
+    ok = [i for i, r in enumerate(fit.registered) if r and fit.poses[i] is not None]
+    for i in ok[:: max(1, len(ok) // 3)][:3]:
+        from ..io.frames import read_frame
+
+        f = fit.frames[i]
+        sheet = model_over_images(fit.model, fit.poses[i], prep.rig, read_frame(prep.take, f, prep.scale),
+                                  title=f"frame {f}: bone lengths fitted to the silhouettes (IoU {fit.confidences[i]:.2f})")
+        save_png(folder / f"bone_lengths_model_{f:06d}.png", sheet)
 
 
 def refine_default_model(prep, model, cfg: Config, progress=None):

@@ -13,6 +13,7 @@ from ..animation.contacts import ContactsConfig
 from ..animation.smoothing import SmoothingConfig
 from ..bottomup.registration import BottomUpConfig
 from ..io.take_config import TakeConfig
+from ..tracking.bone_lengths import BoneLengthConfig
 from ..tracking.refinement import RefinementConfig
 from ..tracking.config import TrackingConfig
 from ..vision.silhouette_config import SilhouetteConfig
@@ -27,7 +28,7 @@ def section_types() -> dict[str, type]:
     """Section name -> dataclass, each defined with the stage that uses it."""
     return {"take": TakeConfig, "silhouettes": SilhouetteConfig, "visual_hull": HullConfig,
             "bottom_up": BottomUpConfig, "acquisition": AcquisitionConfig,
-            "refinement": RefinementConfig, "tracking": TrackingConfig,
+            "bone_lengths": BoneLengthConfig, "refinement": RefinementConfig, "tracking": TrackingConfig,
             "smoothing": SmoothingConfig, "contacts": ContactsConfig}
 
 
