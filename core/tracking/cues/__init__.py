@@ -63,6 +63,19 @@ CHAINS_OF: tuple[tuple[int, ...], ...] = _chains()
 # the same value)
 _CHAIN_TABLE = np.array([list(c) + [c[-1]] * (max(map(len, CHAINS_OF)) - len(c)) for c in CHAINS_OF],
                         dtype=np.int64)
+_CHAIN_DEPTH = np.array([len(c) for c in CHAINS_OF], dtype=np.int64)
+
+
+#: from this many points on, :meth:`PosedModel.world_jacobian` writes the columns chain
+#: position by chain position (the padded scatter's temporaries cost more than NumPy's
+#: per-call overhead: 5x faster at 5,000 points, 1.4x slower at 200, identical values)
+_GROUPED_MIN_POINTS = 800
+
+
+def _rows_by_depth(segment_n):
+    """[(depth, row indices)] of the points whose segment's chain has that many segments."""
+    depth = _CHAIN_DEPTH[segment_n]
+    return [(int(k), np.flatnonzero(depth == k)) for k in np.unique(depth)]
 
 
 # ------------------------------------------------------------------------ geometry
@@ -130,6 +143,36 @@ class PosedModel:
         X : (N, 3) array, metres
         dX : (N, 3, 48) array: metres per metre (translation) or per radian (rotations).
         """
+        s = np.asarray(segment_n, dtype=np.int64)
+        N = len(s)
+        if N < _GROUPED_MIN_POINTS:
+            return self.world_jacobian_reference(s, local_n3)
+        X = self.world(s, local_n3)
+        dX = np.zeros((N, 3, N_PARAMS))
+        dX[:, 0, 0] = dX[:, 1, 1] = dX[:, 2, 2] = 1.0
+        # the chain's segments, grouped by how many distinct ones it has: (segment, joint)
+        # pairs of the padded table write the same column twice (same value), so only the
+        # distinct depth-first prefix is computed, all points of one depth at a time
+        W = self.T[:, :3, :3]
+        o = self.T[:, :3, 3]
+        for depth, rows in _rows_by_depth(s):
+            cj = _CHAIN_TABLE[s[rows], :depth]                # (n, c) segments
+            d = X[rows, None, :] - o[cj]                      # (n, c, 3)
+            Wc = W[cj]                                        # (n, c, 3 coords, 3 axes)
+            # cross(axis_k, d): axis_k = Wc[..., :, k]
+            ax, ay, az = Wc[..., 0, :], Wc[..., 1, :], Wc[..., 2, :]   # (n, c, 3 k)
+            dx, dy, dz = d[..., 0:1], d[..., 1:2], d[..., 2:3]
+            r = rows[:, None]
+            for c in range(depth):
+                col = 3 + 3 * cj[:, c, None] + np.arange(3)   # (n, 3 k)
+                dX[r, 0, col] = ay[:, c] * dz[:, c] - az[:, c] * dy[:, c]
+                dX[r, 1, col] = az[:, c] * dx[:, c] - ax[:, c] * dz[:, c]
+                dX[r, 2, col] = ax[:, c] * dy[:, c] - ay[:, c] * dx[:, c]
+        return X, dX
+
+    def world_jacobian_reference(self, segment_n, local_n3) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`world_jacobian` as first written (one scatter over the padded chain
+        table); kept as the reference that the faster version is tested against."""
         s = np.asarray(segment_n, dtype=np.int64)
         X = self.world(s, local_n3)
         N = len(s)
@@ -238,6 +281,8 @@ class RigProjector:
         self.k = k
         self.centers = np.stack([c.center for c in self.cameras])
         self.fisheye = any(c.fisheye for c in self.cameras)
+        #: any camera with a nonzero distortion coefficient (else the pinhole model alone)
+        self.distorted = bool(np.any(k != 0))
 
     def __len__(self) -> int:
         return len(self.cameras)
@@ -257,6 +302,19 @@ class RigProjector:
         return np.stack([K[..., 0, 0] * xd + K[..., 0, 1] * yd + K[..., 0, 2],
                          K[..., 1, 1] * yd + K[..., 1, 2]], axis=-1)
 
+    def _project(self, Pc, K, k):
+        """:meth:`_distort_project`, without the distortion's arithmetic when every
+        coefficient of the rig is 0: it then multiplies by exactly 1 and adds exactly 0,
+        so the pixels are the same (``==``) for finite points."""
+        if self.distorted:
+            return self._distort_project(Pc, K, k)
+        z = Pc[..., 2]
+        zs = np.where(np.abs(z) < 1e-12, 1e-12, z)
+        x = Pc[..., 0] / zs
+        y = Pc[..., 1] / zs
+        return np.stack([K[..., 0, 0] * x + K[..., 0, 1] * y + K[..., 0, 2],
+                         K[..., 1, 1] * y + K[..., 1, 2]], axis=-1)
+
     def project_all(self, X_n3) -> tuple[np.ndarray, np.ndarray]:
         """Every point in every camera: uv (C, N, 2) pixels and depth (C, N) metres."""
         X = np.asarray(X_n3, dtype=np.float64)
@@ -264,7 +322,7 @@ class RigProjector:
             uv = np.stack([c.project(X) for c in self.cameras])
             return uv, np.stack([c.depth(X) for c in self.cameras])
         Pc = np.einsum("cij,nj->cni", self.R, X) + self.t[:, None, :]
-        uv = self._distort_project(Pc, self.K[:, None], self.k[:, None])
+        uv = self._project(Pc, self.K[:, None], self.k[:, None])
         return uv, Pc[..., 2]
 
     def project_rows(self, cam_n, X_n3, dX_n3p=None):
@@ -285,7 +343,7 @@ class RigProjector:
         R = self.R[c]
         Pc = np.einsum("nij,nj->ni", R, X) + self.t[c]
         K = self.K[c]
-        uv = self._distort_project(Pc, K, self.k[c])
+        uv = self._project(Pc, K, self.k[c] if self.distorted else None)
         z = Pc[:, 2]
         ok = z > 0.1
         if dX_n3p is None:

@@ -100,6 +100,7 @@ class _Term(CueTerm):
         # coverage: outline points <-> the model's rim in each camera (matched again every
         # ``rematch_every`` calls, as in ICP)
         pick_cam, pick_pt, pick_q, pick_m = [], [], [], []
+        rims = []
         for k, (c, off, dist, gx, gy, outline, normal) in enumerate(self.cams):
             sl = slice(k * len(idx), (k + 1) * len(idx))
             u = uv_in[sl] - off
@@ -111,10 +112,19 @@ class _Term(CueTerm):
             ray = X - P.centers[c]
             cosang = np.abs(np.einsum("ni,ni->n", Nw, ray)) / np.linalg.norm(ray, axis=1)
             rim = np.flatnonzero((cosang < self.rim_cos) & (z_all[c] > 0.1))
-            if rim.size < 3:
-                continue
+            if rim.size >= 3:
+                rims.append((c, outline, normal, rim))
+        if rims:
+            # the rim points pushed out along their normals, all cameras in one projection
+            # (row by row: the same pixels as one call per camera)
+            rim_all = np.concatenate([r[3] for r in rims])
+            uv2_all, _, _ = P.project_rows(np.concatenate([np.full(r[3].size, r[0]) for r in rims]),
+                                           X[rim_all] + 0.02 * Nw[rim_all])
+        start = 0
+        for c, outline, normal, rim in rims:
             uv_r = uv_all[c, rim]
-            uv2, _, _ = P.project_rows(np.full(rim.size, c), X[rim] + 0.02 * Nw[rim])
+            uv2 = uv2_all[start:start + rim.size]
+            start += rim.size
             n2 = uv2 - uv_r
             n2 /= np.maximum(np.linalg.norm(n2, axis=1, keepdims=True), 1e-9)
             dd, nb = cKDTree(uv_r).query(outline, k=4, distance_upper_bound=self.max_match)

@@ -115,6 +115,47 @@ def test_projection_agrees_with_the_camera_and_its_jacobian_with_differences(sce
     np.testing.assert_allclose(u_cam, rig[0].project(Xw), atol=1e-9)
 
 
+def test_grouped_world_jacobian_equals_the_reference_scatter(scene):
+    # the fast path (from _GROUPED_MIN_POINTS points on) writes the same numbers as the
+    # padded-table scatter it replaces, bit for bit
+    from mocap.core.tracking.cues import _GROUPED_MIN_POINTS
+
+    model, poses, _ = scene
+    rng = np.random.default_rng(4)
+    pm = PosedModel.of(model, poses[7])
+    for n in (0, 5, _GROUPED_MIN_POINTS - 1, _GROUPED_MIN_POINTS, 3000):
+        seg = rng.integers(0, 15, n)
+        loc = rng.normal(size=(n, 3)) * 0.2
+        X, dX = pm.world_jacobian(seg, loc)
+        Xr, dXr = pm.world_jacobian_reference(seg, loc)
+        assert np.array_equal(X, Xr) and np.array_equal(dX, dXr)
+
+
+def test_pinhole_fast_path_gives_the_distortion_formulas_pixels(scene):
+    # a rig without distortion skips the distortion's arithmetic (x 1, + 0): same pixels
+    from dataclasses import replace
+
+    _, _, bent = scene
+    rig = [replace(c, dist=np.zeros(4)) for c in bent]
+    P = RigProjector(rig)
+    assert not P.distorted
+    rng = np.random.default_rng(5)
+    X = rng.normal(size=(500, 3)) * 0.5 + [0, 0, 1]
+    X[0] = P.centers[0]                       # depth 0 in camera 0: the 1e-12 guard
+    uv, z = P.project_all(X)
+    Pc = np.einsum("cij,nj->cni", P.R, X) + P.t[:, None, :]
+    assert np.array_equal(uv, P._distort_project(Pc, P.K[:, None], P.k[:, None]))
+    cams = rng.integers(0, len(rig), len(X))
+    u_rows, _, _ = P.project_rows(cams, X)
+    Pr = np.einsum("nij,nj->ni", P.R[cams], X) + P.t[cams]
+    assert np.array_equal(u_rows, P._distort_project(Pr, P.K[cams], P.k[cams]))
+    # a distorted rig still goes through the formulas
+    Pd = RigProjector(bent)
+    assert Pd.distorted
+    for i, cam in enumerate(bent):
+        np.testing.assert_allclose(Pd.project_all(X[1:])[0][i], cam.project(X[1:]), atol=1e-9)
+
+
 def test_affine_motion_model_is_recovered_despite_outliers():
     rng = np.random.default_rng(2)
     uv = rng.uniform(0, 100, size=(300, 2))
