@@ -42,7 +42,7 @@ import numpy as np
 from .voxels import Voxels
 
 __all__ = ["SubjectSelection", "select_subject", "silhouette_model_iou", "hull_mask",
-           "hull_silhouette_iou", "label_components", "subject_masks"]
+           "hull_silhouette_iou", "label_components", "subject_masks", "subject_masks_reference"]
 
 _STRUCT_26 = np.ones((3, 3, 3), dtype=bool)
 
@@ -366,6 +366,50 @@ def hull_mask(camera, voxels: Voxels) -> np.ndarray:
     return out.astype(bool)
 
 
+def _footprint(camera, voxels: Voxels):
+    """The voxels' squares in ``camera`` as :func:`hull_mask` draws them: pixel centres
+    (n, 2) int64 and half-widths (n,) of those inside the image."""
+    w, h = camera.size
+    P = voxels.centres
+    z = camera.depth(P)
+    front = z > 0.05
+    P, z = P[front], z[front]
+    uv = camera.project(P)
+    r = 0.5 * camera.K[0, 0] * voxels.voxel_size / z       # half footprint, pixels
+    rad = np.clip(np.round(r).astype(int), 0, 40)
+    ui = np.rint(uv).astype(np.int64)
+    ok = (ui[:, 0] >= 0) & (ui[:, 0] < w) & (ui[:, 1] >= 0) & (ui[:, 1] < h)
+    return ui[ok], rad[ok]
+
+
+def _hull_mask_in(camera, voxels: Voxels, grow: int):
+    """:func:`hull_mask` inside the box of the voxels' squares widened by ``grow`` pixels
+    (clipped to the image): ``(y0, x0, mask)``, the mask uint8 0/1 of the box; the mask is
+    0 outside it.  None when no voxel is seen.  The same pixels as :func:`hull_mask`: every
+    square lies inside the box, and a dilation ignores what is beyond the box's edge."""
+    import cv2
+
+    w, h = camera.size
+    if voxels.count == 0:
+        return None
+    ui, rad = _footprint(camera, voxels)
+    if ui.size == 0:
+        return None
+    x0 = max(int((ui[:, 0] - rad).min()) - grow, 0)
+    y0 = max(int((ui[:, 1] - rad).min()) - grow, 0)
+    x1 = min(int((ui[:, 0] + rad).max()) + grow + 1, w)
+    y1 = min(int((ui[:, 1] + rad).max()) + grow + 1, h)
+    out = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    for rr in np.unique(rad):
+        sel = rad == rr
+        layer = np.zeros_like(out)
+        layer[ui[sel, 1] - y0, ui[sel, 0] - x0] = 1
+        if rr > 0:
+            layer = cv2.dilate(layer, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * rr + 1,) * 2))
+        out |= layer
+    return y0, x0, out
+
+
 def subject_masks(rig, masks, hull: Voxels, subject: Voxels, *, margin_px: int = 3,
                   reach_frac: float = 0.015) -> list:
     """The silhouettes cut to the subject: what the tracker should explain.
@@ -385,6 +429,68 @@ def subject_masks(rig, masks, hull: Voxels, subject: Voxels, *, margin_px: int =
 
     A mask of ``None`` (an unusable camera) stays None; with an empty ``subject`` the
     masks are returned unchanged.
+
+    With the cut (``reach_frac`` > 0), everything but the components' labelling works in
+    the box of the subject's projected hull widened by ``margin_px`` + the reach (nothing
+    outside it can survive the cut): the same masks as :func:`subject_masks_reference`,
+    the whole-image version, in about a third of its time on the shared takes.
+    """
+    import cv2
+
+    if subject is None or subject.count == 0:
+        return list(masks)
+    if not (reach_frac > 0 and all(m is None or int(round(reach_frac * np.asarray(m).shape[0])) > margin_px
+                                   for m in masks)):
+        return subject_masks_reference(rig, masks, hull, subject, margin_px=margin_px, reach_frac=reach_frac)
+    other = _other_voxels(hull, subject)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin_px + 1,) * 2)
+    out = []
+    for cam, m in zip(rig, masks):
+        if m is None:
+            out.append(None)
+            continue
+        m = np.asarray(m, bool)
+        reach = int(round(reach_frac * m.shape[0]))
+        cut_full = np.zeros(m.shape, bool)
+        box = _hull_mask_in(cam, subject, margin_px + reach)
+        if box is None:
+            out.append(cut_full)
+            continue
+        y0, x0, hm = box
+        sl = (slice(y0, y0 + hm.shape[0]), slice(x0, x0 + hm.shape[1]))
+        near = cv2.dilate(hm, k) > 0
+        n, lab = cv2.connectedComponents(m.astype(np.uint8), connectivity=8)
+        lab = lab[sl]
+        keep = np.zeros(n, bool)
+        keep[np.unique(lab[near & m[sl]])] = True
+        keep[0] = False
+        cut = keep[lab]
+        if other is not None:
+            cut &= ~(hull_mask(cam, other)[sl] & ~near)
+        ring = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * reach + 1,) * 2)
+        cut &= cv2.dilate(near.astype(np.uint8), ring) > 0
+        cut_full[sl] = cut
+        out.append(cut_full)
+    return out
+
+
+def _other_voxels(hull: Voxels, subject: Voxels):
+    """``hull`` minus ``subject`` (same grid), or None when nothing is left."""
+    if hull is None or hull.count <= subject.count:
+        return None
+    gs = np.asarray(hull.grid_shape, np.int64)
+
+    def key(ix):
+        ix = np.asarray(ix, np.int64)
+        return (ix[:, 0] * gs[1] + ix[:, 1]) * gs[2] + ix[:, 2]
+    rest = ~np.isin(key(hull.indices), key(subject.indices))
+    return hull.subset(rest) if rest.any() else None
+
+
+def subject_masks_reference(rig, masks, hull: Voxels, subject: Voxels, *, margin_px: int = 3,
+                            reach_frac: float = 0.015) -> list:
+    """:func:`subject_masks` on whole images, as first written: the reference that the
+    boxed version is tested against, and the path without the cut (``reach_frac`` 0).
     """
     import cv2
 

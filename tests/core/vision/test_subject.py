@@ -166,6 +166,40 @@ def test_subject_masks_drop_false_foreground_and_the_other_person():
     assert subject_masks([cam], [mask], full, _vox(np.zeros((0, 3), int)))[0] is mask
 
 
+def test_boxed_subject_masks_equal_the_whole_image_reference():
+    """subject_masks works in the box round the subject's projected hull; the masks are
+    the whole-image reference's, also with the subject cut by the image's edge, another
+    person, noise blobs joined to the subject and far from it, and without the cut."""
+    import cv2
+
+    from mocap.core.vision.subject import subject_masks, subject_masks_reference
+
+    rng = np.random.default_rng(7)
+    cams = [look_at("a", eye=(0.0, -5.0, 0.9), target=(0.0, 0.0, 0.9), size=(400, 300), fov_x_deg=60),
+            look_at("b", eye=(-3.0, -3.0, 1.5), target=(0.9, 0.3, 0.9), size=(320, 240), fov_x_deg=35),
+            look_at("c", eye=(4.0, 1.0, 2.5), target=(0.0, 0.0, 0.5), size=(300, 300), fov_x_deg=50)]
+    subj, other = _vox(_person(0.0, 0.0)), _vox(_person(0.7, 0.3))
+    full = _vox(_person(0.0, 0.0), _person(0.7, 0.3))
+    for trial in range(4):
+        masks = []
+        for cam in cams:
+            m = hull_mask(cam, full) if trial % 2 else hull_mask(cam, subj)
+            noise = (rng.random(m.shape) < 0.002).astype(np.uint8)
+            noise = cv2.dilate(noise, np.ones((9, 9), np.uint8)) > 0
+            masks.append(m | noise)
+        hull = full if trial % 2 else subj
+        for kw in ({}, {"margin_px": 1}, {"reach_frac": 0.05}, {"reach_frac": 0.0}):
+            got = subject_masks(cams, masks, hull, subj, **kw)
+            ref = subject_masks_reference(cams, masks, hull, subj, **kw)
+            for g, r in zip(got, ref):
+                np.testing.assert_array_equal(g, r)
+    # a camera that sees none of the subject: empty, as in the reference
+    away = look_at("d", eye=(0.0, -5.0, 0.9), target=(0.0, -10.0, 0.9), size=(200, 200), fov_x_deg=40)
+    m = np.ones((200, 200), bool)
+    (g,), (r,) = subject_masks([away], [m], full, subj), subject_masks_reference([away], [m], full, subj)
+    np.testing.assert_array_equal(g, r)
+
+
 def test_big_component_touching_far_from_the_axis_is_not_a_fragment():
     # another person's shoulders, carved off her body, touching the subject's arm tip
     subject = np.concatenate([_person(0.0, 0.0), _box((0.15, -0.05, 1.3), (0.8, 0.05, 1.4))])  # arm out
