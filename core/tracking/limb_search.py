@@ -275,7 +275,7 @@ def improve_limbs(tracker, pose: Pose, conf: float, reg, mm, terms, masks, frame
     of their hull scores, is kept and becomes the base of the next limb's hypotheses.
     Returns (pose, confidence, registration, model masks)."""
     from .cues import PosedModel
-    from .solver import pose_confidence, register_pixels, solve_pose
+    from .solver import pose_confidence, registrations, render_model, solve_pose
 
     cfg = tracker.config
     model = tracker.model
@@ -296,12 +296,15 @@ def improve_limbs(tracker, pose: Pose, conf: float, reg, mm, terms, masks, frame
             for t in terms:
                 t.restart()      # the outline matched again, to the candidate's rim
             cand = solve_pose(model, cand, terms, cand, cfg, n_iter)
-            r2, m2 = register_pixels(model, tracker.rig, cand, cfg, seed=frame)
+            # rendered for the confidence; its pixels registered only if it wins
+            rendered = render_model(model, tracker.rig, cand, cfg)
+            m2 = rendered.masks
             c2 = pose_confidence(m2, masks, tracker.projector, PosedModel.of(model, cand), tracker.samples)
             if c2 > conf + 0.005:
                 # the first that explains the silhouettes better wins: hypotheses come best
                 # explained hull first, and confidences differ less than hull scores do
                 # between an arm held out and one folded back
+                r2 = registrations(rendered, tracker.rig, cfg, seed=frame)
                 pose, conf, reg, mm = cand, c2, r2, m2
                 base = cand
                 break
@@ -336,7 +339,7 @@ def turn_limbs(tracker, pose: Pose, conf: float, reg, mm, terms, masks, frame: i
     refined with the correction's terms (prior at the candidate itself), kept when the
     confidence rises.  Returns (pose, confidence, registration, model masks)."""
     from .cues import PosedModel
-    from .solver import pose_confidence, register_pixels, solve_pose
+    from .solver import pose_confidence, registrations, render_model, solve_pose
 
     cfg = tracker.config
     ang = np.deg2rad(cfg.limb_search_deg)
@@ -352,10 +355,12 @@ def turn_limbs(tracker, pose: Pose, conf: float, reg, mm, terms, masks, frame: i
             for t in terms:
                 t.restart()
             cand = solve_pose(tracker.model, cand, terms, cand, cfg, cfg.limb_search_iterations)
-            r2, m2 = register_pixels(tracker.model, tracker.rig, cand, cfg, seed=frame)
-            c2 = pose_confidence(m2, masks, tracker.projector, PosedModel.of(tracker.model, cand), tracker.samples)
+            rendered = render_model(tracker.model, tracker.rig, cand, cfg)
+            c2 = pose_confidence(rendered.masks, masks, tracker.projector, PosedModel.of(tracker.model, cand),
+                                 tracker.samples)
             if c2 > conf + 0.005 and (best is None or c2 > best[1]):
-                best = (cand, c2, r2, m2)
+                best = (cand, c2, rendered)
         if best is not None:
-            pose, conf, reg, mm = best
+            pose, conf, rendered = best
+            reg, mm = registrations(rendered, tracker.rig, cfg, seed=frame), rendered.masks
     return pose, conf, reg, mm

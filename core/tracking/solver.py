@@ -55,17 +55,48 @@ def register_pixels(model: BodyModel, rig, pose: Pose, config: "TrackingConfig" 
     registrations : list of CameraRegistration, one per camera
     masks : list of (h, w) bool arrays, the model's mask in each camera at render scale
     """
+    rendered = render_model(model, rig, pose, config)
+    return registrations(rendered, rig, config, seed=seed), rendered.masks
+
+
+class RenderedModel:
+    """The model's meshes rasterised into every camera at one pose (:func:`render_model`):
+    enough for its masks (a confidence) now and the pixel registration
+    (:func:`registrations`) later, only if it is needed."""
+
+    def __init__(self, mesh, T, rasters):
+        self.mesh, self.T, self.rasters = mesh, T, rasters
+
+    @property
+    def masks(self) -> list[np.ndarray]:
+        """(h, w) bool, the model's mask in each camera at render scale."""
+        return [r.label >= 0 for r in self.rasters]
+
+
+def render_model(model: BodyModel, rig, pose: Pose, config: "TrackingConfig" = None) -> RenderedModel:
+    """The first half of :func:`register_pixels`: the meshes at ``pose`` rasterised into
+    every camera at ``config.render_scale``."""
     cfg = config or TrackingConfig()
     mesh = model.mesh(pose, cfg.mesh_around, cfg.mesh_along)
     T = model.forward_kinematics(pose)
-    rng = np.random.default_rng(seed)
-    regs, masks = [], []
-    K = cfg.pixels_per_segment
+    rasters = []
     for cam in rig:
         cs = cam.scaled(cfg.render_scale) if cfg.render_scale != 1.0 else cam
-        r = rasterize(cs, mesh.vertices, mesh.faces, mesh.face_segment)
+        rasters.append(rasterize(cs, mesh.vertices, mesh.faces, mesh.face_segment))
+    return RenderedModel(mesh, T, rasters)
+
+
+def registrations(rendered: RenderedModel, rig, config: "TrackingConfig" = None, *,
+                  seed: int = 0) -> list[CameraRegistration]:
+    """The second half of :func:`register_pixels`: the registered pixels of a
+    :func:`render_model` (the same as ``register_pixels(..., seed=seed)[0]``)."""
+    cfg = config or TrackingConfig()
+    mesh, T = rendered.mesh, rendered.T
+    rng = np.random.default_rng(seed)
+    regs = []
+    K = cfg.pixels_per_segment
+    for cam, r in zip(rig, rendered.rasters):
         L = r.label
-        masks.append(L >= 0)
         rows, cols = np.nonzero(L >= 0)
         if rows.size == 0:
             regs.append(CameraRegistration(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 2)),
@@ -85,12 +116,13 @@ def register_pixels(model: BodyModel, rig, pose: Pose, config: "TrackingConfig" 
         local = np.einsum("nji,nj->ni", T[seg, :3, :3], X - T[seg, :3, 3])
         interior = _interior(L)[rows, cols]
         regs.append(CameraRegistration(seg, local, cam.project(X), interior))
-    return regs, masks
+    return regs
 
 
 def model_masks(model: BodyModel, rig, pose: Pose, config: "TrackingConfig" = None) -> list[np.ndarray]:
-    """The model's silhouette in every camera at ``config.render_scale`` (bool arrays)."""
-    return register_pixels(model, rig, pose, config)[1]
+    """The model's silhouette in every camera at ``config.render_scale`` (bool arrays);
+    :func:`register_pixels`' masks without registering any pixel."""
+    return render_model(model, rig, pose, config).masks
 
 
 def _small_mask(mask: np.ndarray, shape) -> np.ndarray:

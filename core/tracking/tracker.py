@@ -172,7 +172,7 @@ class Tracker:
         if term is not None:
             n = iterations if iterations is not None else 3 * max(self.config.correct_iterations, 1)
             pose = solve_pose(self.model, pose, [term], pose, self.config, n)
-        _, mm = register_pixels(self.model, self.rig, pose, self.config)
+        mm = model_masks(self.model, self.rig, pose, self.config)
         return pose, pose_confidence(mm, masks, self.projector, PosedModel.of(self.model, pose), self.samples)
 
     def search(self, images, masks, voxels, *, frame: int = 0) -> tuple[Pose | None, float]:
