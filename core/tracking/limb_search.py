@@ -143,6 +143,24 @@ def _capsule_cover(a_h3, b_h3, q_r3, radius) -> np.ndarray:
     return np.einsum("hri,hri->hr", d, d) <= radius * radius
 
 
+def _capsules_from(a_3, b_h3, q_r3, radius) -> np.ndarray:
+    """``_capsule_cover(a repeated, b_h3, q_r3, radius)`` for segments that all start at
+    ``a_3``: the same (H, R) bools, the formula evaluated only for the points that one of
+    them can reach (within the longest segment + ``radius`` of ``a_3``, with a margin far
+    beyond rounding); the others are farther than ``radius`` from every segment."""
+    H, R = len(b_h3), len(q_r3)
+    out = np.zeros((H, R), dtype=bool)
+    if H == 0 or R == 0:
+        return out
+    ab = b_h3 - a_3
+    reach = float(np.sqrt(np.einsum("hi,hi->h", ab, ab).max())) + radius
+    d = q_r3 - a_3
+    near = np.flatnonzero(np.einsum("ri,ri->r", d, d) <= (reach * (1.0 + 1e-6) + 1e-9) ** 2)
+    if near.size:
+        out[:, near] = _capsule_cover(np.repeat(a_3[None], H, 0), b_h3, q_r3[near], radius)
+    return out
+
+
 def _axis_inside(grid: HullGrid, a_h3, b_h3, n: int = 6) -> np.ndarray:
     """(H,) int: how many of ``n`` points along each axis a -> b (past its near end) lie
     outside the hull."""
@@ -202,7 +220,7 @@ def limb_candidates(model: BodyModel, pose: Pose, voxels, limb: tuple, *, grid: 
     if not ok1.any():
         return []
     c1 = np.zeros((len(E), len(q)), dtype=bool)
-    c1[ok1] = _capsule_cover(np.repeat(A[None], int(ok1.sum()), 0), E[ok1], q, r1)   # (D, R)
+    c1[ok1] = _capsules_from(A, E[ok1], q, r1)                   # (D, R)
     s1 = np.where(ok1, c1 @ wq, -1.0)
     upper = _pick_diverse(np.argsort(-s1, kind="stable"), dirs, keep_upper, np.cos(np.deg2rad(min_angle_deg)))
     upper = [i for i in upper if s1[i] >= 0]
@@ -212,7 +230,7 @@ def limb_candidates(model: BodyModel, pose: Pose, voxels, limb: tuple, *, grid: 
         ok2 = _axis_inside(grid, np.repeat(E[i][None], len(Wp), 0), Wp) <= 1
         s2 = np.full(len(Wp), -1.0)
         if ok2.any():
-            c2 = _capsule_cover(np.repeat(E[i][None], int(ok2.sum()), 0), Wp[ok2], q, r2) | c1[i][None]
+            c2 = _capsules_from(E[i], Wp[ok2], q, r2) | c1[i][None]
             s2[ok2] = c2 @ wq
         j = int(np.argmax(s2))
         if s2[j] >= 0:

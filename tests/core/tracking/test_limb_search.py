@@ -92,3 +92,23 @@ def test_limb_candidates_find_a_limb_far_from_the_model(body, limb_name):
     assert np.linalg.norm(best[far] - J[far], axis=1).max() < 0.06
     # the limb already where the hull is: nothing better
     assert all(g < 0.3 * len(vox.centres) for _, g in limb_candidates(body, truth, vox, limb))
+
+
+def test_capsules_from_one_end_equal_the_full_capsule_test():
+    # the fast path skips the points no segment can reach; the bools are the reference's
+    from mocap.core.tracking.limb_search import _capsule_cover, _capsules_from, fibonacci_directions
+
+    rng = np.random.default_rng(11)
+    for trial in range(5):
+        a = rng.normal(size=3)
+        b = a + rng.uniform(0.2, 0.5) * fibonacci_directions(200)
+        q = a + rng.normal(size=(600, 3)) * 0.4
+        # points right on a capsule's surface, where rounding decides
+        q[:50] = b[:50] + 0.06 * fibonacci_directions(50)
+        r = 0.06
+        got = _capsules_from(a, b, q, r)
+        ref = _capsule_cover(np.repeat(a[None], len(b), 0), b, q, r)
+        assert np.array_equal(got, ref)
+        assert got.any() and not got.all()
+    assert _capsules_from(a, b[:0], q, r).shape == (0, 600)
+    assert _capsules_from(a, b, q[:0], r).shape == (200, 0)
