@@ -30,6 +30,14 @@ the report pictures included).  ``dev_frames_not_tracked_<take>`` /
 ``dev_truthmodel_frames_not_tracked_<take>``: frames whose status is not "tracked"
 (uncertain, reinitialised or failed).
 
+Per-frame stages before the tracker (:func:`stage_seconds`, S2_wave's first 30 frames; S1_kick
+with ``--quick``), seconds per rig frame, medians, measured side by side in one loop over the
+same frames: ``dev_stage_silhouettes_s`` (``segment_frames``, default threads),
+``dev_stage_hull_s`` (``carve_frame``), ``dev_stage_select_subject_s``,
+``dev_stage_subject_masks_s`` and ``dev_stage_subject_masks_reference_s`` (the boxed
+:func:`~mocap.core.vision.subject.subject_masks` and the whole-image reference it replaced;
+``dev_stage_subject_masks_identical`` 1 when they gave the same masks on every frame).
+
 ``--quick``: S1_kick's first 30 frames (``take.stop=30``, scored against those frames
 only), the truth model only (no acquisition).  Outputs under ``out/dev_tracking/``.
 Skipped (no figures) where ``../shared/takes`` is absent.
@@ -185,6 +193,49 @@ def acquired_model(subject: str, cfg) -> Path | None:
     return path
 
 
+def stage_seconds(take: Path, frames: int = QUICK_FRAMES) -> dict:
+    """Seconds per rig frame of the stages that run on every frame before the tracker
+    (silhouettes, the hull, the subject's part of it, the subject's masks: the fast path and
+    its reference side by side on the same frames); medians over the first ``frames``."""
+    from mocap.core.io.frames import prefetch_frames
+    from mocap.core.run.config import load_config
+    from mocap.core.vision.prepare import prepare_take
+    from mocap.core.vision.silhouettes import segment_frames
+    from mocap.core.vision.subject import select_subject, subject_masks, subject_masks_reference
+
+    cfg = load_config(overrides=[f"take.stop={frames}"])
+    prep = prepare_take(take, cfg)
+    vol = prep.carver.volume
+    centre = 0.5 * (np.asarray(vol.lo[:2]) + np.asarray(vol.hi[:2]))
+    sec: dict = {k: [] for k in ("silhouettes", "hull", "select_subject", "subject_masks",
+                                 "subject_masks_reference")}
+    same, prev = True, None
+    try:
+        for _, imgs in prefetch_frames(prep.take, prep.frames, prep.scale):
+            t0 = time.perf_counter()
+            masks = list(segment_frames(prep.models, imgs).masks)
+            t1 = time.perf_counter()
+            full = prep.carver.carve_frame(masks, allow_empty=True).voxels
+            t2 = time.perf_counter()
+            if not full.count:
+                continue
+            prev = select_subject(full, prev, centre_xy=centre)
+            t3 = time.perf_counter()
+            fast = subject_masks(prep.rig, masks, full, prev.voxels)
+            t4 = time.perf_counter()
+            ref = subject_masks_reference(prep.rig, masks, full, prev.voxels)
+            t5 = time.perf_counter()
+            same &= all(np.array_equal(a, b) for a, b in zip(fast, ref))
+            for k, a, b in (("silhouettes", t0, t1), ("hull", t1, t2), ("select_subject", t2, t3),
+                            ("subject_masks", t3, t4), ("subject_masks_reference", t4, t5)):
+                sec[k].append(b - a)
+    finally:
+        prep.take.close()
+    out = {f"dev_stage_{k}_s": float(np.median(v)) if v else math.nan for k, v in sec.items()}
+    out["dev_stage_subject_masks_identical"] = 1.0 if same else 0.0
+    return out
+
+
 def run(quick: bool = False) -> dict:
     from mocap.core.run.config import load_config
 
@@ -228,6 +279,12 @@ def run(quick: bool = False) -> dict:
         res.update(_figures("dev", name, sc, tim))
         print(f"   {name:8s} acquired model MPJPE {sc['mpjpe_mm']:6.1f} mm  lost {sc['lost_track_fraction']:.3f}  "
               f"({tim['fps']:.2f} frames/s, {tim['not_tracked']} not tracked)", flush=True)
+    stage_take = TAKES / ("S1_kick" if quick else "S2_wave")
+    if stage_take.is_dir():
+        st = stage_seconds(stage_take)
+        res.update(st)
+        print(f"   {stage_take.name} stages, s/frame: " + ", ".join(f"{k[10:-2]} {v:.4f}" for k, v in st.items()
+                                                              if k.endswith("_s")), flush=True)
     res["dev_truthmodel_length_error_max_mm"] = 1000 * max(len_err)
     res["dev_track_fps"] = float(np.median([t["fps"] for t in timings]))
     res["dev_track_fps_end_to_end"] = float(np.median([t["fps_end_to_end"] for t in timings]))

@@ -322,6 +322,7 @@ class BodyModel:
     _offsets: np.ndarray = field(init=False, repr=False)
     _rests: np.ndarray = field(init=False, repr=False)
     _boxes: np.ndarray = field(init=False, repr=False)
+    _local_mesh_cache: dict = field(init=False, repr=False)
 
     def __post_init__(self):
         segs = tuple(self.segments)
@@ -336,6 +337,7 @@ class BodyModel:
                     f"segment {i} must be '{SEGMENTS[i]}' with parent {PARENTS[i]}, got "
                     f"'{seg.name}' with parent {seg.parent}")
         object.__setattr__(self, "segments", segs)
+        object.__setattr__(self, "_local_mesh_cache", {})
         offs = np.stack([s.offset for s in segs])
         rests = np.stack([s.rest for s in segs])
         # local bounding boxes: half-extents in x, y and the z range [0, z0]
@@ -499,8 +501,19 @@ class BodyModel:
     # ---- geometry --------------------------------------------------------------------
 
     def local_meshes(self, n_around: int = 24, n_along: int = 16):
-        """Per-segment local meshes: list of (vertices (V_i, 3), faces (F_i, 3))."""
-        return [s.shape.mesh(n_around, n_along) for s in self.segments]
+        """Per-segment local meshes: list of (vertices (V_i, 3), faces (F_i, 3)).
+
+        They do not depend on the pose: made once per resolution and kept (read-only
+        arrays; the tracker asks for them at every render)."""
+        key = (int(n_around), int(n_along))
+        parts = self._local_mesh_cache.get(key)
+        if parts is None:
+            parts = [s.shape.mesh(n_around, n_along) for s in self.segments]
+            for V, F in parts:
+                V.setflags(write=False)
+                F.setflags(write=False)
+            self._local_mesh_cache[key] = parts
+        return list(parts)
 
     def mesh(self, pose: Pose, n_around: int = 24, n_along: int = 16) -> BodyMesh:
         """World triangle mesh of the posed body; see :class:`BodyMesh`."""
