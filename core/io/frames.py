@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ['prefetch_frames', 'processing_rig', 'read_frame']
+__all__ = ['prefetch_frames', 'processing_rig', 'read_frame', 'run_ahead']
 
 
 def processing_rig(take, scale: float):
@@ -68,6 +68,62 @@ def prefetch_frames(take, frames, scale: float = 1.0, depth: int = 2):
             if exc is not None:
                 raise exc
             yield f, imgs
+    finally:
+        stop.set()
+        t.join()
+
+
+def run_ahead(items, depth: int = 1):
+    """Yield the items of the iterator ``items`` in order, producing up to ``depth`` of them
+    ahead in a background thread while the caller works on the current one (the tracker's
+    per-frame silhouettes and hull, mostly OpenCV and large-array NumPy that release the
+    GIL, overlap its own work on two cores).  An exception is raised at the item it
+    belongs to; closing this generator stops the thread and closes ``items`` (a
+    generator's ``finally`` runs in that thread)."""
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=max(1, depth))
+    stop = threading.Event()
+    done = object()
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def work():
+        try:
+            while not stop.is_set():
+                try:
+                    item = (next(items), None)
+                except StopIteration:
+                    put((done, None))
+                    return
+                except BaseException as exc:  # handed to the consumer, raised there
+                    put((None, exc))
+                    return
+                if not put(item):
+                    return
+        finally:
+            close = getattr(items, "close", None)
+            if close is not None:
+                close()
+
+    t = threading.Thread(target=work, name="mocap-run-ahead", daemon=True)
+    t.start()
+    try:
+        while True:
+            item, exc = q.get()
+            if exc is not None:
+                raise exc
+            if item is done:
+                return
+            yield item
     finally:
         stop.set()
         t.join()

@@ -484,7 +484,7 @@ def collect(steps: list[StepResult], fps: float, wall: float, flags: dict | None
 
 
 def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, initial_pose: Pose | None = None,
-          progress=False, frames=None) -> TrackResult:
+          progress=False, frames=None, overlap: bool = True) -> TrackResult:
     """Track a prepared take (:func:`mocap.core.vision.prepare.prepare_take`).
 
     ``progress``: True for a tqdm bar (frames/s), or a callback ``progress(fraction,
@@ -498,9 +498,13 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
     recovers from later (``steady_frames``) is tracked again backwards from where the
     track holds (or from a re-initialisation after which it holds, :func:`restart_points`),
     and kept unless that explains the silhouettes clearly worse.
+
+    ``overlap``: the next frames' silhouettes, hull and subject masks are made in a
+    background thread while the tracker works on the current frame (:func:`run_ahead`);
+    the same results as without (False: one thread, the frames one after the other).
     """
     from ..bottomup.registration import bottom_up as run_bottom_up
-    from ..io.frames import prefetch_frames
+    from ..io.frames import prefetch_frames, run_ahead
     from ..vision.silhouettes import segment_frames
 
     from ..vision.subject import select_subject, subject_masks
@@ -510,6 +514,8 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
     centre = 0.5 * (np.asarray(vol.lo[:2]) + np.asarray(vol.hi[:2]))
     frame_list = list(prep.frames if frames is None else frames)
     seconds = {"read": 0.0, "silhouettes": 0.0, "hull": 0.0, "bottom_up": 0.0}
+    # what the frames' producer (inputs(), perhaps in its own thread) measures
+    made = {"read": 0.0, "silhouettes": 0.0, "hull": 0.0}
 
     flags: dict = {}
 
@@ -544,8 +550,8 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
         for f, imgs in prefetch_frames(prep.take, order, prep.scale):
             t1 = time.perf_counter()
             masks = list(segment_frames(prep.models, imgs).masks)
-            seconds["read"] += t1 - t0
-            seconds["silhouettes"] += time.perf_counter() - t1
+            made["read"] += t1 - t0
+            made["silhouettes"] += time.perf_counter() - t1
             subject, fl = None, ()
             if config.subject_masks:
                 t2 = time.perf_counter()
@@ -557,12 +563,15 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
                     masks = subject_masks(prep.rig, masks, full, subject)
                 else:
                     subject = full
-                seconds["hull"] += time.perf_counter() - t2
+                made["hull"] += time.perf_counter() - t2
             flags.setdefault(int(f), fl)
             yield FrameInput(f, imgs, masks, *lazy(masks, subject), flags=fl)
             t0 = time.perf_counter()
 
-    it = track_iter(model, prep.rig, inputs(frame_list), config, initial_pose=initial_pose)
+    def frames_in(order):
+        return run_ahead(inputs(order), depth=2) if overlap else inputs(order)
+
+    it = track_iter(model, prep.rig, frames_in(frame_list), config, initial_pose=initial_pose)
     bar = None
     report = progress if callable(progress) else None
     if progress and report is None:
@@ -583,7 +592,7 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
     first = next((i for i, s in enumerate(steps) if np.all(np.isfinite(s.joints))), None)
     if first is not None and first > 0:
         # backwards from the first pose to the start of the take
-        back = list(track_iter(model, prep.rig, inputs(frame_list[first::-1]), config,
+        back = list(track_iter(model, prep.rig, frames_in(frame_list[first::-1]), config,
                                initial_pose=steps[first].pose))
         for k, s in enumerate(back[1:], start=1):
             steps[first - k] = s
@@ -593,7 +602,7 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
         # the start tracked again backwards from where the track holds; kept unless it
         # explains the silhouettes clearly worse (it joins the rest of the take without
         # the jump of a re-initialisation)
-        back = list(track_iter(model, prep.rig, inputs(frame_list[k::-1]), config,
+        back = list(track_iter(model, prep.rig, frames_in(frame_list[k::-1]), config,
                                initial_pose=steps[k].pose))[1:]
         if len(back) == k and (np.mean([s.confidence for s in back])
                                >= np.mean([s.confidence for s in steps[:k]]) - 0.01):
@@ -606,6 +615,8 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
     if bar is not None:
         bar.close()
     res = collect(steps, prep.take.fps, wall, flags if config.subject_masks else None)
+    for k, v in made.items():
+        seconds[k] += v
     res.timings.update(seconds)
     # frames/s without decoding the image files (which depends on the storage format)
     res.timings["wall_without_read"] = wall - seconds["read"]

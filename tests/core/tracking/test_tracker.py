@@ -186,6 +186,15 @@ def test_without_bottom_up_the_first_pose_is_found_by_a_heading_search(take, mon
     assert _errors_mm(res.joints[:, axial], take.joints[:3, axial]).mean() < 40
 
 
+def test_overlapped_frames_track_the_same_as_one_thread(take, tracked):
+    # the next frames' silhouettes and hull made in a background thread (the default)
+    # change nothing: the same poses, confidences and timings' keys as frame after frame
+    plain = track(take.prep, take.model, CFG, initial_pose=take.poses[0], overlap=False)
+    np.testing.assert_array_equal(plain.joints, tracked.joints)
+    np.testing.assert_array_equal(plain.confidence, tracked.confidence)
+    assert plain.status == tracked.status and set(plain.timings) == set(tracked.timings)
+
+
 def test_progress_callback_gets_fractions_and_messages(take):
     seen = []
     track(take.prep, take.model, CFG, initial_pose=take.poses[0], frames=range(3),
