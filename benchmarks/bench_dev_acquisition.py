@@ -39,7 +39,6 @@ from __future__ import annotations
 import json
 import math
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -55,6 +54,8 @@ from mocap.core.model.body_model import Pose  # noqa: E402
 from mocap.core.io.joints import JOINTS  # noqa: E402
 
 TAKES = ROOT.parent / "shared" / "takes"
+#: mocap acquire's outputs per take (model.json, summary.txt, report/), kept to look at
+OUT = ROOT / "out" / "dev_acquisition"
 
 #: subject.json segment -> the two of our 15 joints whose distance it is
 LENGTHS = {
@@ -78,21 +79,21 @@ def score_take(take: Path) -> dict:
     name = take.name.removesuffix("_acquisition")
     out: dict = {}
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
-        try:
-            acq, _path = acquire_to(take, Path(tmp) / "acq")
-            info = json.loads((Path(tmp) / "acq" / "acquisition.json").read_text())
-            from mocap.core.model.body_model import BodyModel
+    out_dir = OUT / take.name
+    try:
+        acq, _path = acquire_to(take, out_dir)
+        info = json.loads((out_dir / "acquisition.json").read_text())
+        from mocap.core.model.body_model import BodyModel
 
-            model = BodyModel.load_json(Path(_path))
-        except AcquisitionError as exc:
-            # "... found N of M frames." is the count the user sees
-            import re
+        model = BodyModel.load_json(Path(_path))
+    except AcquisitionError as exc:
+        # "... found N of M frames." is the count the user sees
+        import re
 
-            m = re.search(r"found (\d+) of (\d+) frames", str(exc))
-            out[f"acq_dev_registered_{name}"] = int(m.group(1)) if m else 0
-            out[f"acq_dev_examined_{name}"] = int(m.group(2)) if m else 0
-            acq = None
+        m = re.search(r"found (\d+) of (\d+) frames", str(exc))
+        out[f"acq_dev_registered_{name}"] = int(m.group(1)) if m else 0
+        out[f"acq_dev_examined_{name}"] = int(m.group(2)) if m else 0
+        acq = None
     out[f"acq_dev_seconds_{name}"] = time.perf_counter() - t0
     if acq is None:
         out[f"acq_dev_stature_error_mm_{name}"] = math.nan

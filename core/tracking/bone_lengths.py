@@ -165,10 +165,9 @@ class _Frame:
 def _iou(model: BodyModel, tracker, pose: Pose, masks) -> float:
     """Mean model-silhouette IoU over the usable cameras (:func:`pose_confidence` without
     its worst-segment part: a smooth score of the whole model)."""
-    from .solver import pose_confidence, register_pixels
+    from .solver import model_masks, pose_confidence
 
-    _, mm = register_pixels(model, tracker.rig, pose, tracker.config)
-    return pose_confidence(mm, masks)
+    return pose_confidence(model_masks(model, tracker.rig, pose, tracker.config), masks)
 
 
 class _FloorTerm:
