@@ -104,8 +104,13 @@ def fit_lengths(prep, acq, cfg: Config, progress=None):
             progress(min(done[0] / total, 1.0), "bone lengths from the silhouettes")
 
     frames = [dc_replace(fr, bottom_up=by_frame.get(fr.frame)) for fr in frame_stages(prep, chosen, bottom_up=False)]
+    # beside the key-frame acquisition's model, the average body: on real bodies the
+    # bottom-up skeletons' joints can be further off than the average proportions
+    from ..model.anthropometry import default_model
+
+    alts = [default_model(acq.model.stature)] if acq.method == "acquired" else []
     return fit_bone_lengths(acq.model, prep.rig, frames, bcfg, cfg.tracking, floor_z_m=cfg.visual_hull.floor_z_m,
-                            progress=step)
+                            alternatives=alts, progress=step)
 
 
 def write_length_report(fit, prep, folder: Path) -> None:

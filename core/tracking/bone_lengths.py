@@ -257,8 +257,11 @@ def lengthened(model: BodyModel, bone: str, dl_m: float) -> BodyModel:
 
     if bone == "ankle_height":
         from ..acquisition.shape_fit import with_foot_height
+        from ..model.anthropometry import ANTHROPOMETRIC_RATIOS
 
-        return with_foot_height(model, max(ankle_height(model) + dl_m, 0.02))
+        # between a barefoot ankle's height and that plus a thick shoe's sole
+        bare = ANTHROPOMETRIC_RATIOS["ankle_height"] * model.stature
+        return with_foot_height(model, float(np.clip(ankle_height(model) + dl_m, 0.8 * bare, bare + 0.04)))
     o = np.array(model.offset_array)
     if bone == "stature":
         o *= 1.0 + dl_m / model.stature
@@ -284,7 +287,9 @@ def _trial(model: BodyModel, bone: str, dl_m: float, keep_stature: bool) -> Body
     taken back from the trunk (the neck and shoulders lowered by as much)."""
     m = lengthened(model, bone, dl_m)
     if keep_stature and bone in _BELOW_TRUNK:
-        m = lengthened(m, "trunk", -dl_m)
+        # what the bone really gained (the soles' depth is bounded)
+        got = ankle_height(m) - ankle_height(model) if bone == "ankle_height" else dl_m
+        m = lengthened(m, "trunk", -got)
     return m
 
 
@@ -354,11 +359,15 @@ def profile_lengths(model: BodyModel, rig, frames: Sequence, poses: Sequence[Pos
 
 
 def fit_bone_lengths(model: BodyModel, rig, frames: Sequence, config: BoneLengthConfig, tracking_config, *,
-                     floor_z_m: float | None = 0.0, progress=None) -> BoneLengthFit:
+                     floor_z_m: float | None = 0.0, alternatives: Sequence[BodyModel] = (),
+                     progress=None) -> BoneLengthFit:
     """Register ``frames`` by ``model`` (:func:`register_frames`) and profile the stature
     and bone lengths over the registered ones (:func:`profile_lengths`).  With fewer than
     ``config.min_frames`` registered frames the model is kept and the message says why.
     ``floor_z_m``: the floor's height (no surface point below it; None: no floor).
+    ``alternatives``: other starting models (e.g. the average body beside the key-frame
+    acquisition's): each is fitted to the frames from the registered poses, and the
+    profiles start from whichever explains the silhouettes best (mean IoU).
     ``progress``: called with a number of steps (total :func:`progress_steps`)."""
     from .tracker import Tracker
 
@@ -373,15 +382,29 @@ def fit_bone_lengths(model: BodyModel, rig, frames: Sequence, config: BoneLength
                    if fr.voxels is not None and getattr(fr.voxels, "count", 0)]
         if heights:
             stature = stature_from_hull_heights(heights)
-            for _ in range(3):      # the radii stay: the height grows a little less than the bones
-                model = lengthened(model, "stature", stature - model.stature)
+
+    def at_stature(m):
+        for _ in range(3 if stature is not None else 0):  # the radii stay: height grows a little less
+            m = lengthened(m, "stature", stature - m.stature)
+        return m
+
+    model = at_stature(model)
     poses, confs = register_frames(model, rig, frames, tracking_config, progress=progress)
-    if floor_z_m is not None:
-        # the registration's poses know no floor: settle them on it
-        tr = Tracker(model, rig, tracking_config)
-        for i, (fr, p) in enumerate(zip(frames, poses)):
-            if p is not None:
-                poses[i], confs[i] = _fit(model, tr, _Frame(tr, fr), p, 2 * config.iterations, floor_z_m)
+    starts = [(model, poses, confs)]
+    for alt in alternatives:
+        starts.append((at_stature(alt), list(poses), list(confs)))
+    scored = []
+    for m, ps, cs in starts:
+        if floor_z_m is not None or m is not model:
+            # the registration's poses know no floor (nor the other model): settle them
+            tr = Tracker(m, rig, tracking_config)
+            for i, (fr, p) in enumerate(zip(frames, ps)):
+                if p is not None:
+                    ps[i], cs[i] = _fit(m, tr, _Frame(tr, fr), p, 2 * config.iterations, floor_z_m)
+        got = [c for p, c in zip(ps, cs) if p is not None]
+        scored.append(float(np.mean(got)) if got else 0.0)
+    pick = int(np.argmax(scored))
+    model, poses, confs = starts[pick]
     ok = [p is not None and c >= config.min_confidence for p, c in zip(poses, confs)]
     fit = BoneLengthFit(model=initial, initial_model=initial, frames=numbers, confidences=confs, registered=ok,
                         poses=poses)
@@ -402,6 +425,9 @@ def fit_bone_lengths(model: BodyModel, rig, frames: Sequence, config: BoneLength
         fit.changes_m = {"stature": stature - initial.stature, **changes}
     parts = ", ".join(f"{k} {1000 * v:+.0f}" for k, v in fit.changes_m.items())
     held = f"; stature {1000 * stature:.0f} mm from the hull" if stature is not None else ""
+    if len(starts) > 1:
+        held += f"; started from {'the given model' if pick == 0 else f'alternative {pick}'} (start IoUs " + \
+            "/".join(f"{v:.3f}" for v in scored) + ")"
     fit.message = (f"bone lengths fitted to the silhouettes of {n} of {len(frames)} frames "
                    f"(mean IoU {np.mean([confs[i] for i in use]):.3f}{held}): {parts} mm")
     return fit

@@ -105,7 +105,9 @@ def acquiring_take(tmp_path_factory):
 
 
 def _acquire_run(take, out, *extra):
-    return _mocap_run(take, out, "--chunk-frames", "5", *extra)
+    # the bone-length fit on 6 frames, one round: the same stages, a fifth of the time
+    return _mocap_run(take, out, "--chunk-frames", "5", "--set", "bone_lengths.frames=6",
+                      "--set", "bone_lengths.rounds=1", *extra)
 
 
 def _without_timings(summary: dict) -> dict:
@@ -135,6 +137,8 @@ def test_two_runs_of_a_take_are_byte_identical(two_runs):
     a, b = two_runs
     acq = json.loads((a / "summary.json").read_text())["acquisition"]
     assert acq["method"] == "acquired" and acq["registered"] >= 5, acq["line"]
+    # the silhouettes' fit of the bone lengths ran, on the 6 frames asked for
+    assert len(acq["bone_lengths"]["frames"]) == 6 and sum(acq["bone_lengths"]["registered"]) >= 4, acq["bone_lengths"]
     for name in SAME_BYTES:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
     sa, sb = (_without_timings(json.loads((o / "summary.json").read_text())) for o in (a, b))

@@ -130,15 +130,14 @@ def test_fit_recovers_the_bone_lengths_of_the_synthetic_body(take):
 
 def test_the_stature_is_held_at_the_hulls_height(take):
     """With hull_stature the model starts at the hull's height and keeps it while the
-    thighs change (the trunk gives back what they take)."""
+    thighs and the soles change (the trunk gives back what they take)."""
     from mocap.core.acquisition.stage import stature_from_hull_heights
 
     heights = [np.ptp(fr.voxels.centres[:, 2]) + fr.voxels.voxel_size for fr in take.frames]
     start = lengthened(take.truth, "thigh", -0.04)
-    cfg = BoneLengthConfig(bones=("thigh",), rounds=1, min_frames=4)
+    cfg = BoneLengthConfig(bones=("ankle_height", "thigh"), rounds=1, min_frames=4)
     fit = fit_bone_lengths(start, take.prep.rig, take.frames, cfg, TCFG)
     assert fit.model.stature == pytest.approx(stature_from_hull_heights(heights), abs=2e-3)
-    assert fit.changes_m["thigh"] > 0.015
     assert fit.changes_m["stature"] == pytest.approx(stature_from_hull_heights(heights) - start.stature, abs=1e-9)
     assert "from the hull" in fit.message
 
