@@ -7,8 +7,10 @@ gives the Pose2Sim / anipose ``calibration.toml`` the rest of the pipeline reads
 1. **Detection** (:func:`detect_footage`): every frame of every camera, the board's inner
    corners (ChArUco: ``cv2.aruco.CharucoDetector``; checkerboard:
    ``cv2.findChessboardCorners`` + ``cornerSubPix``).  OpenCV 4.11's ChArUco corners lie
-   half a pixel right of and below the pixel-centre convention the project uses (measured
-   on rendered boards with exactly known edges, see the tests), so 0.5 px is taken off.
+   up to half a pixel right of and below the pixel-centre convention the project uses, by
+   an amount that depends on the square's size on screen (measured on rendered boards
+   against their ground truth, see the tests); 0.5 px is taken off and every corner is
+   refined again with a window inside the chessboard X (:func:`refine_charuco_corners`).
    A view needs ``min_corners`` non-collinear corners.
 2. **Intrinsics** per camera (:func:`calibrate_intrinsics`): ``cv2.calibrateCamera`` on up
    to ``max_intrinsic_views`` views spread over the take; OpenCV distortion k1 k2 p1 p2
@@ -66,7 +68,7 @@ __all__ = ["calibrate", "solve_calibration", "coverage", "open_footage", "detect
            "Footage", "Detections", "CalibrationResult", "rodrigues_batch"]
 
 MIN_COVERAGE = 0.25  # below this fraction of the image covered by corners, warn (distortion poorly determined)
-CHARUCO_OFFSET_PX = 0.5  # OpenCV's ChArUco corners minus the pixel-centre convention
+CHARUCO_OFFSET_PX = 0.5  # OpenCV's ChArUco corners minus the pixel-centre convention (the start of our refinement)
 
 
 # ---------------------------------------------------------------------- footage
@@ -161,6 +163,47 @@ class Detections:
         return out
 
 
+def refine_charuco_corners(gray, board: Board, ids, uv) -> np.ndarray:
+    """ChArUco corners ``uv`` (n, 2) refined by ``cv2.cornerSubPix`` with a window that
+    stays inside the clean chessboard X around each corner.
+
+    ``CharucoDetector.detectBoard`` (OpenCV 4.11) interpolates the corners from the marker
+    corners (which lie on the boundary pixels, half a pixel inside the markers) and its
+    own refinement does not take that out fully on small squares: minus the 0.5 px shift
+    its corners still lay 0.07 px up and left of the truth on the benchmark's 648x484
+    footage, 0.10-0.23 px on squares under 24 px (measured against the rendered ground
+    truth, see the tests).  Here each corner is refined again from that start; the window's
+    half-width is the margin between the square's edge and its marker,
+    ``(square_m - marker_m) / 2`` of the local on-screen square side (from the homography
+    of the view's corners), 2-10 px, so that no marker edge enters it.  ``uv`` in the
+    pixel-centre convention, as returned.
+    """
+    import cv2
+
+    if len(ids) < 4:
+        return uv
+    obj = board.object_points[ids, :2]
+    H, _ = cv2.findHomography(obj, uv)
+    if H is None:
+        return uv
+
+    def to_image(p):
+        q = np.c_[p, np.ones(len(p))] @ H.T
+        return q[:, :2] / q[:, 2:3]
+    at = to_image(obj)
+    side = np.minimum(np.linalg.norm(to_image(obj + [board.square_m, 0.0]) - at, axis=1),
+                      np.linalg.norm(to_image(obj + [0.0, board.square_m]) - at, axis=1))
+    frac = (board.square_m - board.marker_m) / (2.0 * board.square_m)
+    half = np.clip(np.floor(frac * side), 2, 10).astype(int)
+    out = uv.copy()
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-3)
+    for w in np.unique(half):
+        sel = half == w
+        out[sel] = cv2.cornerSubPix(gray, uv[sel].astype(np.float32).reshape(-1, 1, 2), (int(w), int(w)),
+                                    (-1, -1), crit).reshape(-1, 2)
+    return out
+
+
 class _Detector:
     def __init__(self, board: Board, min_corners: int):
         import cv2
@@ -185,7 +228,8 @@ class _Detector:
             ids = ci.ravel().astype(np.int64)
             if b.cv_board().checkCharucoCornersCollinear(ci):
                 return None, None, len(mids) - len(foreign), foreign
-            return ids, cc.reshape(-1, 2).astype(np.float64) - CHARUCO_OFFSET_PX, len(mids) - len(foreign), foreign
+            uv = refine_charuco_corners(gray, b, ids, cc.reshape(-1, 2).astype(np.float64) - CHARUCO_OFFSET_PX)
+            return ids, uv, len(mids) - len(foreign), foreign
         flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
         ok, c = cv2.findChessboardCorners(gray, b.inner, flags=flags)
         if not ok:

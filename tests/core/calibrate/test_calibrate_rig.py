@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from mocap.cli import main
-from mocap.core.calibrate.board import (Board, board_image, make_board_footage, read_board, save_board,
+from mocap.core.calibrate.board import (Board, BoardRenderer, board_image, make_board_footage, read_board, save_board,
                                         waved_board_poses, write_board)
-from mocap.core.calibrate.calibrate_rig import (CHARUCO_OFFSET_PX, Detections, _link_cameras, _Problem,
+from mocap.core.calibrate.calibrate_rig import (CHARUCO_OFFSET_PX, Detections, _Detector, _link_cameras, _Problem,
                                                 bundle_adjust, calibrate, open_footage, rodrigues_batch,
                                                 solve_calibration)
 from mocap.core.io.calibration import read_toml
@@ -76,12 +76,45 @@ def test_printable_board_has_its_dpi_and_square_size(tmp_path):
 
 
 def test_charuco_corners_are_shifted_to_the_pixel_centre_convention():
-    """OpenCV 4.11's ChArUco corners lie +0.5 px off: measured on a board image whose
-    square edges fall exactly on pixel boundaries."""
+    """OpenCV 4.11's ChArUco corners lie +0.5 px off on a board image whose square edges
+    fall exactly on pixel boundaries; ours, refined, lie on the truth."""
     img, margin = board_image(BOARD, 40)
     cc, ci, _, _ = cv2.aruco.CharucoDetector(BOARD.cv_board()).detectBoard(img)
     expected = margin + BOARD.object_points[ci.ravel(), :2] * 40 / BOARD.square_m - 0.5
     assert np.abs(cc.reshape(-1, 2) - CHARUCO_OFFSET_PX - expected).max() < 0.05
+    ids, uv, _, _ = _Detector(BOARD, 6)(img)
+    assert np.array_equal(ids, ci.ravel())
+    assert np.abs(uv - expected).max() < 0.01
+
+
+def test_charuco_corners_are_unbiased_on_rendered_views():
+    """Against the rendered ground truth (648x484, squares of 12-35 px, blur 0.7 px, noise
+    2 grey levels, as in the benchmark): OpenCV's corners less 0.5 px lie 0.1 px up and left
+    of the truth (0.1-0.2 px on squares under 24 px); refined, under 0.025 px either way,
+    with a smaller median error."""
+    rig = ring_rig(8)
+    Rs, ts = waved_board_poses(BOARD, 40, seed=5, floor_first=False)
+    cv_det, ours = cv2.aruco.CharucoDetector(BOARD.cv_board()), _Detector(BOARD, 6)
+    raw_err, err = [], []
+    for k in (0, 2, 5, 7):
+        ren, rng = BoardRenderer(BOARD, rig[k], seed=k), np.random.default_rng(k)
+        for f in range(40):
+            img = ren.render(Rs[f], ts[f], rng)
+            ids, uv, _, _ = ours(img)
+            if ids is None:
+                continue
+            truth = rig[k].project(BOARD.object_points[ids] @ Rs[f].T + ts[f])
+            cc, ci, _, _ = cv_det.detectBoard(img)
+            assert np.array_equal(ci.ravel(), ids)
+            raw_err.append(cc.reshape(-1, 2) - CHARUCO_OFFSET_PX - truth)
+            err.append(uv - truth)
+    raw_err, err = np.concatenate(raw_err), np.concatenate(err)
+    assert len(err) > 400
+    good = np.linalg.norm(err, axis=1) < 1.0  # (a few corners at grazing views are off; the adjustment drops them)
+    assert good.mean() > 0.95
+    assert np.all(raw_err[good].mean(0) < -0.05)  # what OpenCV alone gives (-0.10 px here)
+    assert np.all(np.abs(err[good].mean(0)) < 0.025)  # (-0.007 px here)
+    assert np.median(np.linalg.norm(err, axis=1)) < 0.85 * np.median(np.linalg.norm(raw_err, axis=1))  # 0.074 / 0.098
 
 
 # ---------------------------------------------------------------------- the solver
