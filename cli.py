@@ -207,7 +207,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("output")
     p.set_defaults(func=cmd_convert_calibration)
 
-    p = sub.add_parser("calibrate", help="calibrate the rig from synchronised footage of a ChArUco board (calibration.toml)")
+    p = sub.add_parser("calibrate", help="calibrate the rig from synchronised footage of a ChArUco board (calibration.toml)",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog="filming the board (the README's capture protocol):\n"
+                              "  1. lay it flat on the floor where several cameras see it (--floor-frame N);\n"
+                              "  2. walk to each camera in turn and hold the board facing it, close enough\n"
+                              "     that it spans about half of the image height, and sweep it over the\n"
+                              "     whole image (centre, edges, corners), tilted 20-45 degrees each way;\n"
+                              "  3. wave it slowly through the middle of the volume, turning round, so that\n"
+                              "     neighbouring cameras see it at the same time.")
     p.add_argument("footage", nargs="?", metavar="FOOTAGE",
                    help="folder with videos/<camera>.mp4 or images/<camera>/000000.png of the board")
     p.add_argument("--board", metavar="BOARD_TOML", help="the board file (type, squares_x, squares_y, square_m, marker_m, dictionary)")

@@ -41,7 +41,7 @@ from ..io.camera import Camera, Rig
 from ..errors import CalibrateError
 
 __all__ = ["Board", "read_board", "write_board", "board_image", "save_board",
-           "BoardRenderer", "waved_board_poses", "floor_board_pose", "make_board_footage",
+           "BoardRenderer", "waved_board_poses", "protocol_board_poses", "floor_board_pose", "make_board_footage",
            "BOARD_TYPES"]
 
 BOARD_TYPES = ("charuco", "checkerboard")
@@ -346,6 +346,65 @@ def waved_board_poses(board: Board, n_frames: int, *, seed: int = 0, centre=(0.0
     if floor_first and F:
         Rs[0], ts[0] = floor_board_pose(board)
     return Rs, ts
+
+
+def protocol_board_poses(board: Board, rig: Rig, n_frames: int, *, seed: int = 0, near_fraction: float = 0.5,
+                         fill=(0.4, 0.6), tilt_deg=(20.0, 45.0), heights_m=(0.25, 2.3),
+                         floor_first: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Board -> world poses ``(R (F, 3, 3), t (F, 3))`` of the capture protocol the README
+    asks for (``mocap calibrate``), as a person would film it:
+
+    1. frame 0 (``floor_first``): the board on the floor (:func:`floor_board_pose`);
+    2. a **near pass for every camera in turn** (``near_fraction`` of the frames, shared
+       equally, at least 9 a camera): the board held facing that camera, close enough that
+       its long side spans ``fill`` (40-60 %) of the image height, its centre swept
+       row by row over a grid of image positions from 15 % to 85 % of the width and height
+       (the centre, the edges, the corners: its corners reach the image's edges), tilted by
+       ``tilt_deg`` (20-45 degrees) towards or away from the camera about the board's
+       horizontal and vertical axes, rolled +-30 degrees; the board centre kept at the
+       heights a standing person can hold it (``heights_m``);
+    3. a **volume pass**: the rest of the frames, the board waved through the middle of the
+       volume turning round (:func:`waved_board_poses`), so that the cameras see it at the
+       same time.
+    """
+    rng = np.random.default_rng(seed)
+    F, C = int(n_frames), len(rig)
+    n_near = max(9, int(near_fraction * F) // max(C, 1))
+    start = 1 if floor_first else 0
+    if start + C * n_near >= F:
+        raise ValueError(f"{F} frames are too few for a near pass of 9 views for each of {C} cameras")
+    Rv, tv = waved_board_poses(board, F - C * n_near, seed=seed, floor_first=floor_first)
+    Rs, ts = [Rv[:start]], [tv[:start]]
+    long_m = max(board.size_m)
+    gx = max(3, int(round(math.sqrt(n_near * 4 / 3))))
+    gy = max(3, int(math.ceil(n_near / gx)))
+    for cam in rig:
+        w, h = cam.size
+        f, cx, cy = cam.K[0, 0], cam.K[0, 2], cam.K[1, 2]
+        cells = [(i, j if i % 2 == 0 else gx - 1 - j) for i in range(gy) for j in range(gx)][:n_near]  # row by row
+        R_near, t_near = np.empty((n_near, 3, 3)), np.empty((n_near, 3))
+        for n, (i, j) in enumerate(cells):
+            u = (0.15 + 0.7 * j / (gx - 1)) * (w - 1)
+            v = (0.15 + 0.7 * i / (gy - 1)) * (h - 1)
+            depth = f * long_m / (rng.uniform(*fill) * h)
+            p_cam = depth * np.array([(u - cx) / f, (v - cy) / f, 1.0])
+            centre = cam.R.T @ (p_cam - cam.t)
+            centre[2] = np.clip(centre[2], *heights_m)
+            toward = cam.center - centre
+            toward /= np.linalg.norm(toward)
+            # tilt the face about the board's horizontal and vertical axes
+            side = np.cross([0.0, 0.0, 1.0], toward)
+            side /= np.linalg.norm(side)
+            upv = np.cross(toward, side)
+            a, b = np.radians(rng.uniform(*tilt_deg, 2)) * rng.choice([-1.0, 1.0], 2)
+            n_vec = toward * math.cos(a) * math.cos(b) + upv * math.sin(a) + side * math.cos(a) * math.sin(b)
+            R_near[n] = _frame_from_normal(n_vec, np.radians(rng.uniform(-30, 30)))
+            t_near[n] = centre - R_near[n] @ board.centre_m
+        Rs.append(R_near)
+        ts.append(t_near)
+    Rs.append(Rv[start:])
+    ts.append(tv[start:])
+    return np.concatenate(Rs), np.concatenate(ts)
 
 
 # ---------------------------------------------------------------------- rendering

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from mocap.cli import main
-from mocap.core.calibrate.board import (Board, BoardRenderer, board_image, make_board_footage, read_board, save_board,
+from mocap.core.calibrate.board import (Board, BoardRenderer, board_image, make_board_footage, protocol_board_poses,
+                                        read_board, save_board,
                                         waved_board_poses, write_board)
 from mocap.core.calibrate.calibrate_rig import (CHARUCO_OFFSET_PX, Detections, _Detector, _link_cameras, _Problem,
                                                 bundle_adjust, calibrate, open_footage, rodrigues_batch,
@@ -155,11 +156,12 @@ def test_bundle_adjustment_recovers_a_rig_from_noisy_corners():
     assert np.abs(cams[:, 3:] - cams_true[:, 3:]).max() < 0.005  # metres
 
 
-def _projected_detections(rig, n_frames, noise_px, seed, keep=None):
+def _projected_detections(rig, n_frames, noise_px, seed, keep=None, poses=None):
     """Detections of the board's corners projected exactly into ``rig`` plus Gaussian noise;
-    ``keep(k, uv)`` may drop views (camera index, (n, 2) pixels)."""
+    ``keep(k, uv)`` may drop views (camera index, (n, 2) pixels); ``poses`` (R, t) replaces
+    the waved board."""
     rng = np.random.default_rng(seed)
-    Rs, ts = waved_board_poses(BOARD, n_frames, seed=seed)
+    Rs, ts = poses if poses is not None else waved_board_poses(BOARD, n_frames, seed=seed)
     cam, fr, co, uv = [], [], [], []
     for k, c in enumerate(rig):
         w, h = c.size
@@ -246,6 +248,42 @@ def test_a_camera_whose_board_views_cover_little_of_its_image_is_warned_about(tm
     held = solve_calibration(det, BOARD, max_intrinsic_views=10, principal_sd=1e-5)
     for c in held.rig:
         assert np.abs(c.K[:2, 2] - [(W - 1) / 2, (H - 1) / 2]).max() < 0.05
+
+
+def _hull_coverage(det, k):
+    uv = det.uv[det.cam == k].astype(np.float32)
+    return cv2.contourArea(cv2.convexHull(uv)) / np.prod(det.sizes[k])
+
+
+def test_the_documented_protocol_covers_every_camera_and_calibrates_it():
+    """The README's capture protocol (protocol_board_poses: a near pass for each camera, its
+    image swept with the board, then the volume): every camera's corners cover over 60 % of
+    its image, where the board only waved through the volume leaves cameras under the 25 %
+    the calibration warns about; calibrated from its exact corners + 0.3 px noise, no
+    warning, the rig within 5 mm and under half the waved board's error (projections only,
+    no rendering)."""
+    rig = ring_rig(8)
+    poses = protocol_board_poses(BOARD, rig, 300, seed=5)
+    Xc = np.einsum("fij,nj->fni", poses[0], BOARD.object_points)[1:, :, 2] + poses[1][1:, None, 2]
+    assert Xc.mean(1).min() > 0.2 and Xc.mean(1).max() < 2.35  # heights a person can hold it at
+    proto = _projected_detections(rig, 300, 0.0, seed=5, poses=poses)
+    waved = _projected_detections(rig, 300, 0.0, seed=5)
+    cov_p = [_hull_coverage(proto, k) for k in range(8)]
+    cov_w = [_hull_coverage(waved, k) for k in range(8)]
+    assert min(cov_p) > 0.6 and min(cov_w) < 0.25, (cov_p, cov_w)
+    rig4 = ring_rig(4, seed=3)
+    errs = {}
+    for name, p in (("protocol", protocol_board_poses(BOARD, rig4, 100, seed=7)), ("waved", None)):
+        res = solve_calibration(_projected_detections(rig4, 100, 0.3, seed=7, poses=p), BOARD,
+                                world_from_camera="cam01", max_intrinsic_views=10)
+        P, Q = res.rig.centers, rig4.centers
+        U, _, Vt = np.linalg.svd((P - P.mean(0)).T @ (Q - Q.mean(0)))
+        Ra = (U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt).T
+        errs[name] = np.linalg.norm((P - P.mean(0)) @ Ra.T + Q.mean(0) - Q, axis=1).max()
+        if name == "protocol":
+            assert not res.warnings
+            assert max(abs(c.K[0, 0] / g.K[0, 0] - 1) for c, g in zip(res.rig, rig4)) < 0.003  # 0.13 %
+    assert errs["protocol"] < 0.005 and errs["protocol"] < 0.5 * errs["waved"], errs  # 3.6 vs 12.9 mm
 
 
 def test_separate_camera_groups_are_named():
