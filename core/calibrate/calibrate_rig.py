@@ -69,6 +69,7 @@ __all__ = ["calibrate", "solve_calibration", "coverage", "open_footage", "detect
 
 MIN_COVERAGE = 0.25  # below this fraction of the image covered by corners, warn (distortion poorly determined)
 CHARUCO_OFFSET_PX = 0.5  # OpenCV's ChArUco corners minus the pixel-centre convention (the start of our refinement)
+MARGIN_PX = 1.0  # refinement window: this far inside the chessboard X (gradient stencil, blur)
 
 
 # ---------------------------------------------------------------------- footage
@@ -163,19 +164,27 @@ class Detections:
         return out
 
 
-def refine_charuco_corners(gray, board: Board, ids, uv) -> np.ndarray:
+def refine_charuco_corners(gray, board: Board, ids, uv, *, margin_px: float = MARGIN_PX) -> np.ndarray:
     """ChArUco corners ``uv`` (n, 2) refined by ``cv2.cornerSubPix`` with a window that
     stays inside the clean chessboard X around each corner.
 
     ``CharucoDetector.detectBoard`` (OpenCV 4.11) interpolates the corners from the marker
     corners (which lie on the boundary pixels, half a pixel inside the markers) and its
     own refinement does not take that out fully on small squares: minus the 0.5 px shift
-    its corners still lay 0.07 px up and left of the truth on the benchmark's 648x484
+    its corners still lay 0.10 px up and left of the truth on the benchmark's 648x484
     footage, 0.10-0.23 px on squares under 24 px (measured against the rendered ground
-    truth, see the tests).  Here each corner is refined again from that start; the window's
-    half-width is the margin between the square's edge and its marker,
-    ``(square_m - marker_m) / 2`` of the local on-screen square side (from the homography
-    of the view's corners), 2-10 px, so that no marker edge enters it.  ``uv`` in the
+    truth, see the tests).  Here each corner is refined again from that start.  The window
+    is sized from the board: with ``m = (square_m - marker_m) / 2`` (the margin between a
+    square's edge and its marker) and ``J`` the local board -> image Jacobian (from the
+    homography of the view's corners), half-width ``sqrt(2) m / ||J^-1||_inf - margin_px``,
+    2-10 px: for a board seen square-on, the distance to the nearest marker corner less a
+    pixel (OpenCV's own choice is that distance less 2 px), and smaller for a board rolled
+    or seen obliquely, whose image-aligned window would otherwise reach into the markers.
+    On rendered 648x484 footage (squares of 12-35 px) this takes the bias out (-0.06 ->
+    0.00 px) and the median error of views within 45 degrees of face-on from 0.089 to
+    0.066 px; on 1920x1080 (squares of 30-100 px), where OpenCV's corners lie only 0.01 px
+    off, it keeps their median error face-on (0.028 px) but not at 45-60 degrees (0.045
+    against 0.037 px: the smaller window).  ``uv`` in the
     pixel-centre convention, as returned.
     """
     import cv2
@@ -186,15 +195,12 @@ def refine_charuco_corners(gray, board: Board, ids, uv) -> np.ndarray:
     H, _ = cv2.findHomography(obj, uv)
     if H is None:
         return uv
-
-    def to_image(p):
-        q = np.c_[p, np.ones(len(p))] @ H.T
-        return q[:, :2] / q[:, 2:3]
-    at = to_image(obj)
-    side = np.minimum(np.linalg.norm(to_image(obj + [board.square_m, 0.0]) - at, axis=1),
-                      np.linalg.norm(to_image(obj + [0.0, board.square_m]) - at, axis=1))
-    frac = (board.square_m - board.marker_m) / (2.0 * board.square_m)
-    half = np.clip(np.floor(frac * side), 2, 10).astype(int)
+    q = np.c_[obj, np.ones(len(obj))] @ H.T  # (n, 3)
+    # d(u, v)/d(x, y) of u = q0/q2, v = q1/q2
+    J = (H[None, :2, :2] * q[:, 2, None, None] - q[:, :2, None] * H[None, 2, None, :2]) / q[:, 2, None, None] ** 2
+    Jinv = np.linalg.inv(J)
+    m = (board.square_m - board.marker_m) / 2.0
+    half = np.clip(np.floor(np.sqrt(2.0) * m / np.abs(Jinv).sum(axis=2).max(axis=1) - margin_px), 2, 10).astype(int)
     out = uv.copy()
     crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-3)
     for w in np.unique(half):
