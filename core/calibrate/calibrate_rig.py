@@ -787,8 +787,9 @@ def solve_calibration(det: Detections, board: Board, *, floor_frame: int | None 
             warnings.append(f"camera '{name}': the board covered only {100 * s['coverage']:.1f} % of its image "
                             f"(under {100 * min_coverage:.0f} %): its lens distortion and focal length are "
                             f"poorly determined (focal length +-{100 * s['focal_sd_frac']:.2f} %, centre "
-                            f"+-{s['centre_sd_mm']:.0f} mm); film the board near this camera's image edges "
-                            f"and corners too")
+                            f"+-{s['centre_sd_mm']:.0f} mm); hold the board near this camera and sweep it over "
+                            f"its whole image, edges and corners too (the capture protocol's step 2), or "
+                            f"hold the principal points near the image centres (--principal-prior 0.01)")
     e = err[keep]
     return CalibrationResult(rig, None, None, stats, float(np.sqrt(np.mean(e ** 2))), float(np.median(e)),
                              float(np.percentile(e, 95)), frames, board_R, board_t, world, tree,
