@@ -1,11 +1,26 @@
 """Rig calibration from board footage (``mocap calibrate``) on rendered synthetic footage.
 
-A 5x7 ChArUco board (140 mm squares, DICT_4X4_50) waved through the 8-camera ring of the
+A 5x7 ChArUco board (140 mm squares, DICT_4X4_50) filmed by the 8-camera ring of the
 sample take (``core.model.synthetic.ring_rig``: 3.6 m radius, heights 1.3 / 2.5 m, 56 degrees,
-a little radial distortion), rendered by ``core.calibrate.board`` (homography + lens distortion in
-one remap, blur 0.7 px, sensor noise sigma 2 grey levels), frame 0 the board on the floor
-(the world frame).  The footage is written as PNG and read back by ``calibrate`` as a
-user's would be.  Figures (648x484, 300 frames; ``_1080p``: 1920x1080, 100 frames):
+a little radial distortion, principal points at the image centres), rendered by
+``core.calibrate.board`` (homography + lens distortion in one remap, blur 0.7 px, sensor
+noise sigma 2 grey levels), frame 0 the board on the floor (the world frame).  The footage
+is written as PNG and read back by ``calibrate`` as a user's would be.  Two board paths:
+
+* the **capture protocol** the README and ``mocap calibrate --help`` ask for
+  (``protocol_board_poses``): the floor frame; a near pass for every camera in turn (half
+  the take, 9+ views each: the board facing it, its long side spanning 40-60 % of the image
+  height -- 2.0-3.1 m away at 648x484 --, its centre swept row by row over 15-85 % of the
+  image, tilted 20-45 degrees about both axes, rolled +-30 degrees, at 0.25-2.3 m height);
+  then the volume pass (the waved board below).  Its detected corners cover 68-79 % of each
+  image.  Figures without a path suffix.
+* the board only **waved** through the middle of the volume (``waved_board_poses``: centre
+  within about 1.3 m, heights 0.5-1.7 m, turning twice round): small boards near the image
+  centres, 8-39 % coverage (three cameras warned about at 648x484).  The harder ``_sparse``
+  figures.
+
+Sizes: 648x484 with 300 frames, ``_1080p``: 1920x1080 with 160 frames (protocol, 20 near
+views a camera) / 100 frames (sparse).  Figures:
 
 * ``calib_reproj_rms_px``, ``calib_reproj_median_px``: corner reprojection after the
   bundle adjustment (inliers).
@@ -37,19 +52,51 @@ user's would be.  Figures (648x484, 300 frames; ``_1080p``: 1920x1080, 100 frame
   recovered here at 648x484 (floor-frame world): |MPJPE difference|;
   ``calib_track_joint_shift_mm``: mean distance between the two runs' joints.
 
-``--quick``: 80 / 30 frames, no aniposelib, no tracking.  Reports under ``out/calibrate/``.
+* ``calib_pp_prior_*``: the same detections calibrated with ``--principal-prior 0.01``
+  (the principal points held near the image centres, one standard deviation 1 % of the
+  image diagonal) beside the default (free).
 
-Measured (one run, load average 6.5 on the 2 shared cores): 648x484 centres 15.4 mm, rotations
-0.75 deg, focal 0.30 %, reprojection RMS 0.31 px (its own one-sigma +-30 mm: cameras whose
-corners cover 8-16 % of the image); aniposelib 55.9 mm (ratio 0.28); with 1 px noise 66.5 mm
-(+-146 mm), aniposelib 71.0 mm.  1080p: 0.81 mm, 0.024 deg, 0.03 %, aniposelib 7.6 mm (0.11);
-with 1 px noise 7.3 mm, aniposelib 17.3 mm.  Walk tracked with the recovered calibration:
-MPJPE 5.99 vs 5.12 mm (delta 0.87 mm).  calib_seconds_8x300 29 s.  The 648x484 errors are of
-the size of the adjustment's own standard deviations: that footage (small boards near the
-image centres) does not hold the information for the issue's 5 mm / 0.1 deg targets.
-aniposelib's rotations are better (0.17 / 0.014 deg) because it holds every principal point
-at the image centre, exactly where the synthetic cameras have it (``--principal-prior``
-does the same softly; off here).
+``--quick``: fewer frames, no aniposelib, no tracking.  Reports under ``out/calibrate/``.
+
+Measured (one run, load average 8.8 on the 2 shared cores; worst camera; aniposelib on the
+same corners in brackets):
+
+=================  ==========  ==========  =========  ======  =======================
+footage            centre mm   rot. deg    focal %    RMS px  aniposelib mm / deg / %
+=================  ==========  ==========  =========  ======  =======================
+648 protocol       1.55        0.050       0.10       0.24    2.6 / 0.044 / 0.14
+  + 1 px noise     13.0        0.391       0.40       1.37    32.0 / 0.230 / 1.57
+648 sparse         9.2         0.269       0.20       0.24    139.8 / 0.359 / 3.61
+  + 1 px noise     81.9        1.096       2.64       1.37    335.2 / 1.105 / 9.43
+1080p protocol     0.42        0.008       0.01       0.17    2.1 / 0.008 / 0.07
+  + 1 px noise     3.6         0.077       0.18       1.38    6.3 / 0.024 / 0.16
+1080p sparse       1.07        0.028       0.03       0.18    5.6 / 0.010 / 0.15
+  + 1 px noise     8.1         0.376       0.28       1.40    16.2 / 0.058 / 0.26
+=================  ==========  ==========  =========  ======  =======================
+
+With 1 px of corner noise the reprojection RMS cannot fall below the noise (sqrt(2) px per
+corner), so the 0.5 px target applies to the rendered corners only.  Where a target is
+missed the footage lacks the information, by the adjustment's own standard deviations of the
+worst camera's centre (relative to the gauge camera): 648 protocol + 1 px +-28.6 mm (the
+error 13.0 mm, 2.6x the 5 mm target; the error falls as 1 / sqrt(frames), so 5 mm would take
+about 7x the frames, extrapolated, not measured), 648 sparse +-22 mm (9.2 mm) and +-146 mm with noise, 1080p sparse + 1 px
++-19.8 mm (8.1 mm).  The rotations missed (0.39 deg at 648 + 1 px, 0.27 / 1.10 deg sparse,
+0.38 deg 1080p sparse + 1 px) are the principal points' errors (4.6, 3.1 / 16.8, 11.8 px; at
+f = 609 / 1805 px one pixel is 0.094 / 0.032 deg).  aniposelib's better rotations with noise
+(0.230, 0.024, 0.058 deg) come from its holding every principal point at the image centre,
+exactly where these synthetic cameras have it; ``--principal-prior 0.01`` does so softly and
+changes little where the footage holds the principal point (648 protocol 0.050 -> 0.047 deg,
+1080p unchanged) but halves the sparse footage's rotation errors (0.269 -> 0.140 deg, 1.096 ->
+0.398 deg with noise) at some cost in centres (9.2 -> 11.1 mm, 81.9 -> 87.0 mm).  It stays off
+by default: on exact corners of the same ring with principal points 2-14 px off centre (a
+real lens's), a tight prior (0.002) made the protocol's centres 2.1 -> 5.0 mm and rotations
+0.029 -> 0.236 deg worse, 0.01 changed nothing (0.029 -> 0.030 deg) and helped the waved board
+a little (0.134 -> 0.102 deg).  World frame (from the one floor frame, seen at grazing angles):
+648 protocol 14.9 mm, sparse 17.7 mm, 1080p 1.2 / 1.4 mm.  Walk tracked with the recovered
+calibration (648, floor-frame world): MPJPE 6.52 vs 5.12 mm (delta 1.41 mm; sparse 1.54 mm).
+``calib_seconds_8x300`` 24.4 s (protocol), 37.9 s (sparse, the machine busier).  Before the
+corner refinement (OpenCV's ChArUco corners less 0.5 px, 0.10 px off on small squares) the
+sparse figures were 15.4 mm / 0.75 deg at 648 and 0.81 mm / 0.024 deg at 1080p (one run).
 """
 from __future__ import annotations
 
@@ -69,7 +116,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from mocap.core.calibrate.board import Board, make_board_footage  # noqa: E402
+from mocap.core.calibrate.board import (Board, make_board_footage, protocol_board_poses,  # noqa: E402
+                                        waved_board_poses)
 from mocap.core.calibrate.calibrate_rig import calibrate, solve_calibration  # noqa: E402
 from mocap.core.io.camera import Camera, Rig  # noqa: E402
 from mocap.core.model.synthetic import ring_rig  # noqa: E402
@@ -214,14 +262,29 @@ def track_delta(calibrated: Rig, tmp: Path, frames: int = 30) -> dict:
 
 
 # ---------------------------------------------------------------------- the benchmark
-def one(size, n_frames, tmp: Path, suffix: str, py, report=None) -> tuple[dict, Rig]:
+# (suffix, image size, frames, board path): the capture protocol the README asks for, and the
+# board only waved through the middle of the volume (the harder "_sparse" figures)
+FOOTAGES = (("", (648, 484), 300, "protocol"), ("_sparse", (648, 484), 300, "waved"),
+            ("_1080p", (1920, 1080), 160, "protocol"), ("_1080p_sparse", (1920, 1080), 100, "waved"))
+QUICK_FRAMES = {"": 100, "_sparse": 80, "_1080p": 80, "_1080p_sparse": 30}
+PRINCIPAL_SD = 0.01  # the --principal-prior measured beside the default (free principal points)
+
+
+def footage_poses(board: Board, rig: Rig, n_frames: int, path: str):
+    if path == "protocol":
+        return protocol_board_poses(board, rig, n_frames, seed=5)
+    return waved_board_poses(board, n_frames, seed=5)
+
+
+def one(size, n_frames, path, tmp: Path, suffix: str, py, report=None) -> tuple[dict, Rig]:
     board = Board()
     rig = ring_rig(8, size=size)
-    d = tmp / f"board_{size[0]}x{size[1]}"
-    make_board_footage(d, board, rig, n_frames, seed=5)
+    d = tmp / f"board{suffix or '_648'}"
+    make_board_footage(d, board, rig, n_frames, seed=5, poses=footage_poses(board, rig, n_frames, path))
     t0 = time.perf_counter()
     res = calibrate(d, board, d / "calibration.toml", floor_frame=0)
     seconds = time.perf_counter() - t0
+    print(f"-- {size[0]}x{size[1]}, {n_frames} frames, board path '{path}'", flush=True)
     print(res.summary(), flush=True)
     if report is not None:
         from mocap.core.calibrate.calibrate_rig import open_footage
@@ -231,14 +294,22 @@ def one(size, n_frames, tmp: Path, suffix: str, py, report=None) -> tuple[dict, 
     out = {f"calib_{k}{suffix}": v for k, v in figures_of(res, rig).items()}
     out[f"calib_seconds{suffix}"] = seconds
     if size == (648, 484) and n_frames == 300:
-        out["calib_seconds_8x300"] = seconds
+        out[f"calib_seconds_8x300{suffix}"] = seconds
     det_noisy = with_noise(res.detections, 1.0)
     noisy = solve_calibration(det_noisy, board, floor_frame=0)
     for k, v in figures_of(noisy, rig).items():
         out[f"calib_{k}_noise1px{suffix}"] = v
     print(f"   with 1 px corner noise: worst centre {out[f'calib_centre_error_mm_noise1px{suffix}']:.1f} mm "
-          f"(its own +-{out[f'calib_centre_sd_mm_noise1px{suffix}']:.1f} mm), focal "
+          f"(its own +-{out[f'calib_centre_sd_mm_noise1px{suffix}']:.1f} mm), rotation "
+          f"{out[f'calib_rotation_error_deg_noise1px{suffix}']:.3f} deg, focal "
           f"{100 * out[f'calib_focal_error_frac_noise1px{suffix}']:.2f} %", flush=True)
+    for det, tag in ((res.detections, ""), (det_noisy, "_noise1px")):  # the principal-point prior beside
+        pp = score(solve_calibration(det, board, floor_frame=0, principal_sd=PRINCIPAL_SD).rig, rig)
+        for k in ("centre_error_mm", "rotation_error_deg", "focal_error_frac", "principal_error_px"):
+            out[f"calib_pp_prior_{k}{tag}{suffix}"] = pp[k]
+        print(f"   --principal-prior {PRINCIPAL_SD}{' + 1 px noise' if tag else ''}: worst centre "
+              f"{pp['centre_error_mm']:.1f} mm, rotation {pp['rotation_error_deg']:.3f} deg, principal point "
+              f"{pp['principal_error_px']:.2f} px", flush=True)
     for det, tag in ((res.detections, ""), (det_noisy, "_noise1px")) if py is not None else ():
         try:
             arig, secs = aniposelib_rig(py, det, board, tmp)
@@ -255,6 +326,7 @@ def one(size, n_frames, tmp: Path, suffix: str, py, report=None) -> tuple[dict, 
         print(f"   aniposelib on the same corners{' + 1 px noise' if tag else ''}: worst centre "
               f"{theirs['centre_error_mm']:.1f} mm, rotation {theirs['rotation_error_deg']:.3f} deg, focal "
               f"{100 * theirs['focal_error_frac']:.2f} % ({secs:.0f} s)", flush=True)
+    shutil.rmtree(d / "images", ignore_errors=True)
     return out, res.rig
 
 
@@ -268,12 +340,14 @@ def run(quick: bool = False) -> dict:
             print(f"   calib_centre_error_vs_aniposelib: skipped ({why})", flush=True)
     try:
         rigs = {}
-        for size, frames, suffix in (((648, 484), 80 if quick else 300, ""),
-                                     ((1920, 1080), 30 if quick else 100, "_1080p")):
-            f, rigs[suffix] = one(size, frames, tmp, suffix, py, report=OUT / f"report{suffix or '_648'}")
+        for suffix, size, frames, path in FOOTAGES:
+            f, rigs[suffix] = one(size, QUICK_FRAMES[suffix] if quick else frames, path, tmp, suffix, py,
+                                  report=OUT / f"report{suffix or '_648'}")
             figures.update(f)
         if not quick and SCORER.is_file():
-            figures.update(track_delta(rigs[""], tmp))
+            for suffix in ("", "_sparse"):
+                (tmp / f"track{suffix}").mkdir()
+                figures.update({f"{k}{suffix}": v for k, v in track_delta(rigs[suffix], tmp / f"track{suffix}").items()})
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return figures
