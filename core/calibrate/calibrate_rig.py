@@ -7,8 +7,10 @@ gives the Pose2Sim / anipose ``calibration.toml`` the rest of the pipeline reads
 1. **Detection** (:func:`detect_footage`): every frame of every camera, the board's inner
    corners (ChArUco: ``cv2.aruco.CharucoDetector``; checkerboard:
    ``cv2.findChessboardCorners`` + ``cornerSubPix``).  OpenCV 4.11's ChArUco corners lie
-   half a pixel right of and below the pixel-centre convention the project uses (measured
-   on rendered boards with exactly known edges, see the tests), so 0.5 px is taken off.
+   up to half a pixel right of and below the pixel-centre convention the project uses, by
+   an amount that depends on the square's size on screen (measured on rendered boards
+   against their ground truth, see the tests); 0.5 px is taken off and every corner is
+   refined again with a window inside the chessboard X (:func:`refine_charuco_corners`).
    A view needs ``min_corners`` non-collinear corners.
 2. **Intrinsics** per camera (:func:`calibrate_intrinsics`): ``cv2.calibrateCamera`` on up
    to ``max_intrinsic_views`` views spread over the take; OpenCV distortion k1 k2 p1 p2
@@ -66,7 +68,8 @@ __all__ = ["calibrate", "solve_calibration", "coverage", "open_footage", "detect
            "Footage", "Detections", "CalibrationResult", "rodrigues_batch"]
 
 MIN_COVERAGE = 0.25  # below this fraction of the image covered by corners, warn (distortion poorly determined)
-CHARUCO_OFFSET_PX = 0.5  # OpenCV's ChArUco corners minus the pixel-centre convention
+CHARUCO_OFFSET_PX = 0.5  # OpenCV's ChArUco corners minus the pixel-centre convention (the start of our refinement)
+MARGIN_PX = 1.0  # refinement window: this far inside the chessboard X (gradient stencil, blur)
 
 
 # ---------------------------------------------------------------------- footage
@@ -161,6 +164,52 @@ class Detections:
         return out
 
 
+def refine_charuco_corners(gray, board: Board, ids, uv, *, margin_px: float = MARGIN_PX) -> np.ndarray:
+    """ChArUco corners ``uv`` (n, 2) refined by ``cv2.cornerSubPix`` with a window that
+    stays inside the clean chessboard X around each corner.
+
+    ``CharucoDetector.detectBoard`` (OpenCV 4.11) interpolates the corners from the marker
+    corners (which lie on the boundary pixels, half a pixel inside the markers) and its
+    own refinement does not take that out fully on small squares: minus the 0.5 px shift
+    its corners still lay 0.10 px up and left of the truth on the benchmark's 648x484
+    footage, 0.10-0.23 px on squares under 24 px (measured against the rendered ground
+    truth, see the tests).  Here each corner is refined again from that start.  The window
+    is sized from the board: with ``m = (square_m - marker_m) / 2`` (the margin between a
+    square's edge and its marker) and ``J`` the local board -> image Jacobian (from the
+    homography of the view's corners), half-width ``sqrt(2) m / ||J^-1||_inf - margin_px``,
+    2-10 px: for a board seen square-on, the distance to the nearest marker corner less a
+    pixel (OpenCV's own choice is that distance less 2 px), and smaller for a board rolled
+    or seen obliquely, whose image-aligned window would otherwise reach into the markers.
+    On rendered 648x484 footage (squares of 12-35 px) this takes the bias out (-0.06 ->
+    0.00 px) and the median error of views within 45 degrees of face-on from 0.089 to
+    0.066 px; on 1920x1080 (squares of 30-100 px), where OpenCV's corners lie only 0.01 px
+    off, it keeps their median error face-on (0.028 px) but not at 45-60 degrees (0.045
+    against 0.037 px: the smaller window).  ``uv`` in the
+    pixel-centre convention, as returned.
+    """
+    import cv2
+
+    if len(ids) < 4:
+        return uv
+    obj = board.object_points[ids, :2]
+    H, _ = cv2.findHomography(obj, uv)
+    if H is None:
+        return uv
+    q = np.c_[obj, np.ones(len(obj))] @ H.T  # (n, 3)
+    # d(u, v)/d(x, y) of u = q0/q2, v = q1/q2
+    J = (H[None, :2, :2] * q[:, 2, None, None] - q[:, :2, None] * H[None, 2, None, :2]) / q[:, 2, None, None] ** 2
+    Jinv = np.linalg.inv(J)
+    m = (board.square_m - board.marker_m) / 2.0
+    half = np.clip(np.floor(np.sqrt(2.0) * m / np.abs(Jinv).sum(axis=2).max(axis=1) - margin_px), 2, 10).astype(int)
+    out = uv.copy()
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-3)
+    for w in np.unique(half):
+        sel = half == w
+        out[sel] = cv2.cornerSubPix(gray, uv[sel].astype(np.float32).reshape(-1, 1, 2), (int(w), int(w)),
+                                    (-1, -1), crit).reshape(-1, 2)
+    return out
+
+
 class _Detector:
     def __init__(self, board: Board, min_corners: int):
         import cv2
@@ -185,7 +234,8 @@ class _Detector:
             ids = ci.ravel().astype(np.int64)
             if b.cv_board().checkCharucoCornersCollinear(ci):
                 return None, None, len(mids) - len(foreign), foreign
-            return ids, cc.reshape(-1, 2).astype(np.float64) - CHARUCO_OFFSET_PX, len(mids) - len(foreign), foreign
+            uv = refine_charuco_corners(gray, b, ids, cc.reshape(-1, 2).astype(np.float64) - CHARUCO_OFFSET_PX)
+            return ids, uv, len(mids) - len(foreign), foreign
         flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
         ok, c = cv2.findChessboardCorners(gray, b.inner, flags=flags)
         if not ok:
@@ -737,8 +787,9 @@ def solve_calibration(det: Detections, board: Board, *, floor_frame: int | None 
             warnings.append(f"camera '{name}': the board covered only {100 * s['coverage']:.1f} % of its image "
                             f"(under {100 * min_coverage:.0f} %): its lens distortion and focal length are "
                             f"poorly determined (focal length +-{100 * s['focal_sd_frac']:.2f} %, centre "
-                            f"+-{s['centre_sd_mm']:.0f} mm); film the board near this camera's image edges "
-                            f"and corners too")
+                            f"+-{s['centre_sd_mm']:.0f} mm); hold the board near this camera and sweep it over "
+                            f"its whole image, edges and corners too (the capture protocol's step 2), or "
+                            f"hold the principal points near the image centres (--principal-prior 0.01)")
     e = err[keep]
     return CalibrationResult(rig, None, None, stats, float(np.sqrt(np.mean(e ** 2))), float(np.median(e)),
                              float(np.percentile(e, 95)), frames, board_R, board_t, world, tree,

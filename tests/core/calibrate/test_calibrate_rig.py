@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 
 from mocap.cli import main
-from mocap.core.calibrate.board import (Board, board_image, make_board_footage, read_board, save_board,
+from mocap.core.calibrate.board import (Board, BoardRenderer, board_image, make_board_footage, protocol_board_poses,
+                                        read_board, save_board,
                                         waved_board_poses, write_board)
-from mocap.core.calibrate.calibrate_rig import (CHARUCO_OFFSET_PX, Detections, _link_cameras, _Problem,
+from mocap.core.calibrate.calibrate_rig import (CHARUCO_OFFSET_PX, Detections, _Detector, _link_cameras, _Problem,
                                                 bundle_adjust, calibrate, open_footage, rodrigues_batch,
                                                 solve_calibration)
 from mocap.core.io.calibration import read_toml
@@ -76,12 +77,45 @@ def test_printable_board_has_its_dpi_and_square_size(tmp_path):
 
 
 def test_charuco_corners_are_shifted_to_the_pixel_centre_convention():
-    """OpenCV 4.11's ChArUco corners lie +0.5 px off: measured on a board image whose
-    square edges fall exactly on pixel boundaries."""
+    """OpenCV 4.11's ChArUco corners lie +0.5 px off on a board image whose square edges
+    fall exactly on pixel boundaries; ours, refined, lie on the truth."""
     img, margin = board_image(BOARD, 40)
     cc, ci, _, _ = cv2.aruco.CharucoDetector(BOARD.cv_board()).detectBoard(img)
     expected = margin + BOARD.object_points[ci.ravel(), :2] * 40 / BOARD.square_m - 0.5
     assert np.abs(cc.reshape(-1, 2) - CHARUCO_OFFSET_PX - expected).max() < 0.05
+    ids, uv, _, _ = _Detector(BOARD, 6)(img)
+    assert np.array_equal(ids, ci.ravel())
+    assert np.abs(uv - expected).max() < 0.01
+
+
+def test_charuco_corners_are_unbiased_on_rendered_views():
+    """Against the rendered ground truth (648x484, squares of 12-35 px, blur 0.7 px, noise
+    2 grey levels, as in the benchmark): OpenCV's corners less 0.5 px lie 0.1 px up and left
+    of the truth (0.1-0.2 px on squares under 24 px); refined, under 0.025 px either way,
+    with a smaller median error."""
+    rig = ring_rig(8)
+    Rs, ts = waved_board_poses(BOARD, 40, seed=5, floor_first=False)
+    cv_det, ours = cv2.aruco.CharucoDetector(BOARD.cv_board()), _Detector(BOARD, 6)
+    raw_err, err = [], []
+    for k in (0, 2, 5, 7):
+        ren, rng = BoardRenderer(BOARD, rig[k], seed=k), np.random.default_rng(k)
+        for f in range(40):
+            img = ren.render(Rs[f], ts[f], rng)
+            ids, uv, _, _ = ours(img)
+            if ids is None:
+                continue
+            truth = rig[k].project(BOARD.object_points[ids] @ Rs[f].T + ts[f])
+            cc, ci, _, _ = cv_det.detectBoard(img)
+            assert np.array_equal(ci.ravel(), ids)
+            raw_err.append(cc.reshape(-1, 2) - CHARUCO_OFFSET_PX - truth)
+            err.append(uv - truth)
+    raw_err, err = np.concatenate(raw_err), np.concatenate(err)
+    assert len(err) > 400
+    good = np.linalg.norm(err, axis=1) < 1.0  # (a few corners at grazing views are off; the adjustment drops them)
+    assert good.mean() > 0.95
+    assert np.all(raw_err[good].mean(0) < -0.05)  # what OpenCV alone gives (-0.10 px here)
+    assert np.all(np.abs(err[good].mean(0)) < 0.025)  # (-0.007 px here)
+    assert np.median(np.linalg.norm(err, axis=1)) < 0.85 * np.median(np.linalg.norm(raw_err, axis=1))  # 0.074 / 0.098
 
 
 # ---------------------------------------------------------------------- the solver
@@ -122,11 +156,12 @@ def test_bundle_adjustment_recovers_a_rig_from_noisy_corners():
     assert np.abs(cams[:, 3:] - cams_true[:, 3:]).max() < 0.005  # metres
 
 
-def _projected_detections(rig, n_frames, noise_px, seed, keep=None):
+def _projected_detections(rig, n_frames, noise_px, seed, keep=None, poses=None):
     """Detections of the board's corners projected exactly into ``rig`` plus Gaussian noise;
-    ``keep(k, uv)`` may drop views (camera index, (n, 2) pixels)."""
+    ``keep(k, uv)`` may drop views (camera index, (n, 2) pixels); ``poses`` (R, t) replaces
+    the waved board."""
     rng = np.random.default_rng(seed)
-    Rs, ts = waved_board_poses(BOARD, n_frames, seed=seed)
+    Rs, ts = poses if poses is not None else waved_board_poses(BOARD, n_frames, seed=seed)
     cam, fr, co, uv = [], [], [], []
     for k, c in enumerate(rig):
         w, h = c.size
@@ -213,6 +248,42 @@ def test_a_camera_whose_board_views_cover_little_of_its_image_is_warned_about(tm
     held = solve_calibration(det, BOARD, max_intrinsic_views=10, principal_sd=1e-5)
     for c in held.rig:
         assert np.abs(c.K[:2, 2] - [(W - 1) / 2, (H - 1) / 2]).max() < 0.05
+
+
+def _hull_coverage(det, k):
+    uv = det.uv[det.cam == k].astype(np.float32)
+    return cv2.contourArea(cv2.convexHull(uv)) / np.prod(det.sizes[k])
+
+
+def test_the_documented_protocol_covers_every_camera_and_calibrates_it():
+    """The README's capture protocol (protocol_board_poses: a near pass for each camera, its
+    image swept with the board, then the volume): every camera's corners cover over 60 % of
+    its image, where the board only waved through the volume leaves cameras under the 25 %
+    the calibration warns about; calibrated from its exact corners + 0.3 px noise, no
+    warning, the rig within 5 mm and under half the waved board's error (projections only,
+    no rendering)."""
+    rig = ring_rig(8)
+    poses = protocol_board_poses(BOARD, rig, 300, seed=5)
+    Xc = np.einsum("fij,nj->fni", poses[0], BOARD.object_points)[1:, :, 2] + poses[1][1:, None, 2]
+    assert Xc.mean(1).min() > 0.2 and Xc.mean(1).max() < 2.35  # heights a person can hold it at
+    proto = _projected_detections(rig, 300, 0.0, seed=5, poses=poses)
+    waved = _projected_detections(rig, 300, 0.0, seed=5)
+    cov_p = [_hull_coverage(proto, k) for k in range(8)]
+    cov_w = [_hull_coverage(waved, k) for k in range(8)]
+    assert min(cov_p) > 0.6 and min(cov_w) < 0.25, (cov_p, cov_w)
+    rig4 = ring_rig(4, seed=3)
+    errs = {}
+    for name, p in (("protocol", protocol_board_poses(BOARD, rig4, 100, seed=7)), ("waved", None)):
+        res = solve_calibration(_projected_detections(rig4, 100, 0.3, seed=7, poses=p), BOARD,
+                                world_from_camera="cam01", max_intrinsic_views=10)
+        P, Q = res.rig.centers, rig4.centers
+        U, _, Vt = np.linalg.svd((P - P.mean(0)).T @ (Q - Q.mean(0)))
+        Ra = (U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt).T
+        errs[name] = np.linalg.norm((P - P.mean(0)) @ Ra.T + Q.mean(0) - Q, axis=1).max()
+        if name == "protocol":
+            assert not res.warnings
+            assert max(abs(c.K[0, 0] / g.K[0, 0] - 1) for c, g in zip(res.rig, rig4)) < 0.003  # 0.13 %
+    assert errs["protocol"] < 0.005 and errs["protocol"] < 0.5 * errs["waved"], errs  # 3.6 vs 12.9 mm
 
 
 def test_separate_camera_groups_are_named():
