@@ -394,13 +394,24 @@ def fit_bone_lengths(model: BodyModel, rig, frames: Sequence, config: BoneLength
     for alt in alternatives:
         starts.append((at_stature(alt), list(poses), list(confs)))
     scored = []
-    for m, ps, cs in starts:
+    for k, (m, ps, cs) in enumerate(starts):
         if floor_z_m is not None or m is not model:
             # the registration's poses know no floor (nor the other model): settle them
             tr = Tracker(m, rig, tracking_config)
             for i, (fr, p) in enumerate(zip(frames, ps)):
                 if p is not None:
                     ps[i], cs[i] = _fit(m, tr, _Frame(tr, fr), p, 2 * config.iterations, floor_z_m)
+        if len(starts) > 1 and config.girths:
+            # compared with their girths fitted alike: a model whose radii came from the
+            # hull's voxels is not better placed for it
+            from .refinement import refine_girths
+
+            have = [i for i, p in enumerate(ps) if p is not None]
+            m, _s, _n = refine_girths(m, [ps[i] for i in have], rig, [frames[i].masks for i in have])
+            tr = Tracker(m, rig, tracking_config)
+            for i in have:
+                ps[i], cs[i] = _fit(m, tr, _Frame(tr, frames[i]), ps[i], config.iterations, floor_z_m)
+            starts[k] = (m, ps, cs)
         got = [c for p, c in zip(ps, cs) if p is not None]
         scored.append(float(np.mean(got)) if got else 0.0)
     pick = int(np.argmax(scored))
