@@ -368,10 +368,18 @@ def fit_bone_lengths(model: BodyModel, rig, frames: Sequence, config: BoneLength
     ``alternatives``: other starting models (e.g. the average body beside the key-frame
     acquisition's): each is fitted to the frames from the registered poses, and the
     profiles start from whichever explains the silhouettes best (mean IoU).
+    Runs on one BLAS thread: the same lengths run to run (and faster on a busy machine).
     ``progress``: called with a number of steps (total :func:`progress_steps`)."""
+    from ..bottomup.eigenspace import blas_limit
+
+    with blas_limit(1):
+        return _fit_bone_lengths(model, rig, list(frames), config, tracking_config, floor_z_m, list(alternatives),
+                                 progress)
+
+
+def _fit_bone_lengths(model, rig, frames, config, tracking_config, floor_z_m, alternatives, progress):
     from .tracker import Tracker
 
-    frames = list(frames)
     numbers = [int(fr.frame) for fr in frames]
     initial = model
     stature = None
