@@ -323,6 +323,8 @@ def profile_lengths(model: BodyModel, rig, frames: Sequence, poses: Sequence[Pos
     poses = list(poses)
     changes = {b: 0.0 for b in config.bones}
     profiles = {}
+    # the masks at the working scale, the same for every trial model
+    fr_ = [_Frame(Tracker(model, rig, tracking_config), fr) for fr in frames]
     for rnd in range(config.rounds):
         if config.girths:
             from .refinement import refine_girths
@@ -334,7 +336,6 @@ def profile_lengths(model: BodyModel, rig, frames: Sequence, poses: Sequence[Pos
         for bone in config.bones:
             trials = [_trial(model, bone, float(d), config.hull_stature) for d in deltas]
             trackers = [Tracker(m, rig, tracking_config) for m in trials]
-            fr_ = [_Frame(trackers[0], fr) for fr in frames]
             fitted: dict = {}
             scores = np.zeros(len(deltas))
             # continuation: from the current length outwards, each trial started from the

@@ -819,17 +819,27 @@ def _model(camera: str, med: np.ndarray, sigma: np.ndarray, excluded: np.ndarray
                            config=config, shadow_region=region)
 
 
-def read_take_frames(take, scale: float = 1.0, max_frames: int = 40, *, fit=None) -> dict:
+def read_take_frames(take, scale: float = 1.0, max_frames: int = 40, *, fit=None,
+                     skip_unreadable: bool = False) -> dict:
     """Camera name -> (N, H, W, 3) uint8 stack of up to ``max_frames`` frames spread evenly
     over ``take`` (core.io.take.Take), cropped to the calibration and resized by ``scale``
-    (``fit(image, camera, scale)``: pipeline._fit)."""
+    (``fit(image, camera, scale)``: pipeline._fit).  With ``skip_unreadable``, frames that
+    do not decode are left out (cameras with none are missing from the result)."""
+    from ..errors import MocapError
+
     n = take.frame_count
     idx = np.unique(np.linspace(0, n - 1, min(n, max(3, int(max_frames)))).round().astype(int))
     out = {c: [] for c in take.camera_names}
     for f in idx:
-        for cam, im in zip(take.rig, take.frame(int(f))):
+        try:
+            images = take.frame(int(f))
+        except MocapError:
+            if not skip_unreadable:
+                raise
+            continue
+        for cam, im in zip(take.rig, images):
             out[cam.name].append(fit(im, cam, scale) if fit is not None else im)
-    return {c: np.stack(v) for c, v in out.items()}
+    return {c: np.stack(v) for c, v in out.items() if v}
 
 
 def modal_background(stack: np.ndarray, *, fraction: float = 0.3, with_sigma: bool = False):

@@ -15,22 +15,6 @@ from ..io.frames import _fit, processing_rig
 __all__ = ['PreparedTake', 'prepare_take', 'background_models']
 
 
-def _readable_frames(take, scale: float, n: int) -> dict:
-    """Camera name -> (K, H, W, 3) stack of up to ``n`` frames spread over the take,
-    at the processing scale; frames that do not decode are skipped (the run marks them
-    failed later, with their reason)."""
-    idx = np.unique(np.linspace(0, max(take.frame_count - 1, 0), max(int(n), 1)).round().astype(int))
-    out = {c: [] for c in take.camera_names}
-    for f in idx:
-        try:
-            images = take.frame(int(f))
-        except MocapError:
-            continue
-        for cam, im in zip(take.rig, images):
-            out[cam.name].append(_fit(im, cam, scale))
-    return {c: np.stack(v) for c, v in out.items() if v}
-
-
 def background_models(take, cfg: Config, *, extra_takes=(), scale: float = 1.0, max_frames: int = 40):
     """One background model per camera: from the plates when the take has them, else
     estimated from the take's own frames (and those of ``extra_takes`` of the same rig,
@@ -63,9 +47,12 @@ def background_models(take, cfg: Config, *, extra_takes=(), scale: float = 1.0, 
                   for c in take.rig]
         how = "from the background plates"
         if sil_cfg.plate_residual_frames > 0:
+            from .background import read_take_frames
             from .plate_residuals import calibrate_to_frames
 
-            models, measured = calibrate_to_frames(models, _readable_frames(take, scale, sil_cfg.plate_residual_frames))
+            # frames that do not decode are marked failed later, with their reason
+            frames = read_take_frames(take, scale, sil_cfg.plate_residual_frames, fit=_fit, skip_unreadable=True)
+            models, measured = calibrate_to_frames(models, frames)
             raised = [m for m in models if m.config.misregistration_px > sil_cfg.misregistration_px]
             if raised:
                 how += (f" (misregistration {min(m.config.misregistration_px for m in raised):.2f}-"

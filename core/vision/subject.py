@@ -346,18 +346,10 @@ def hull_mask(camera, voxels: Voxels) -> np.ndarray:
     out = np.zeros((h, w), np.uint8)
     if voxels.count == 0:
         return out.astype(bool)
-    P = voxels.centres
-    z = camera.depth(P)
-    front = z > 0.05
-    P, z = P[front], z[front]
-    uv = camera.project(P)
-    r = 0.5 * camera.K[0, 0] * voxels.voxel_size / z       # half footprint, pixels
+    ui, rad = _footprint(camera, voxels)
     # bucket by radius so each bucket is one dilation
-    rad = np.clip(np.round(r).astype(int), 0, 40)
-    ui = np.rint(uv).astype(np.int64)
-    ok = (ui[:, 0] >= 0) & (ui[:, 0] < w) & (ui[:, 1] >= 0) & (ui[:, 1] < h)
-    for rr in np.unique(rad[ok]):
-        sel = ok & (rad == rr)
+    for rr in np.unique(rad):
+        sel = rad == rr
         layer = np.zeros((h, w), np.uint8)
         layer[ui[sel, 1], ui[sel, 0]] = 1
         if rr > 0:
