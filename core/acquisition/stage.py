@@ -94,7 +94,8 @@ from .skeleton_fit import (direction_only_ankles, direction_only_elbows, elbow_w
                            fit_skeleton_model, stature_from_limbs)
 from .voxel_fit import fit_voxel_model
 
-__all__ = ['acquire', 'acquire_prepared', 'progress_total', 'fallback_acquisition', 'stature_from_hull_heights']
+__all__ = ['acquire', 'acquire_prepared', 'progress_total', 'fallback_acquisition', 'stature_from_hull_heights',
+           'stature_from_hull_and_poses']
 
 
 # --------------------------------------------------------------------------------------
@@ -354,6 +355,22 @@ def _view(bu, prep, fr, centres: np.ndarray) -> tuple:
     return np.packbits(edge, axis=1), centres, grow
 
 
+def _largest_cluster(h: np.ndarray, window_m: float) -> np.ndarray:
+    """Indices into ``h`` (finite, > 0.5 m) of the most values within ``window_m`` of each
+    other; ties go to the window nearest the median.  Empty where no value is usable."""
+    keep = np.flatnonzero(np.isfinite(h) & (h > 0.5))
+    if keep.size == 0:
+        return keep
+    order = keep[np.argsort(h[keep], kind="stable")]
+    v = h[order]
+    lo = np.searchsorted(v, v - window_m, side="left")
+    hi = np.searchsorted(v, v + window_m, side="right")
+    count = hi - lo
+    best = np.flatnonzero(count == count.max())
+    i = best[np.argmin(np.abs(v[best] - np.median(v)))]
+    return order[lo[i]:hi[i]]
+
+
 def stature_from_hull_heights(heights_m, window_m: float = 0.02) -> float:
     """The subject's stature from the vertical extents of its visual hull (metres): the
     mean of the most frames whose heights lie within ``window_m`` of each other (the
@@ -364,16 +381,36 @@ def stature_from_hull_heights(heights_m, window_m: float = 0.02) -> float:
     range-of-motion take has all three (the 90th percentile, used before, took a
     1.62 m subject with its arms up for 1.92 m), and the standing frames agree with each
     other within a voxel or two."""
-    h = np.asarray(heights_m, dtype=np.float64)
-    h = np.sort(h[np.isfinite(h) & (h > 0.5)])
-    if h.size == 0:
+    h = np.asarray(heights_m, dtype=np.float64).ravel()
+    idx = _largest_cluster(h, window_m)
+    if idx.size == 0:
         return 1.75
-    lo = np.searchsorted(h, h - window_m, side="left")
-    hi = np.searchsorted(h, h + window_m, side="right")
-    count = hi - lo
-    best = np.flatnonzero(count == count.max())
-    i = best[np.argmin(np.abs(h[best] - np.median(h)))]
-    return float(np.clip(h[lo[i]:hi[i]].mean(), 1.4, 2.1))
+    return float(np.clip(h[idx].mean(), 1.4, 2.1))
+
+
+def stature_from_hull_and_poses(heights_m, extents_m, stature_m: float, window_m: float = 0.02) -> float:
+    """The stature from the hull heights of frames whose poses are known (metres):
+    ``extents_m`` is each frame's vertical extent of a body model of stature ``stature_m``
+    registered in that frame (NaN where none was).
+
+    Where the frames of the hull heights' largest cluster (:func:`stature_from_hull_heights`)
+    stand upright, their model extents within ``window_m`` of the model's stature on
+    average, that cluster's height is the stature.  A take without upright frames (an
+    exercise that bends throughout) has its cluster below the stature: each frame's hull
+    height is then scaled by how much its registered pose shortens the model
+    (``stature_m / extent``), and the stature is the largest cluster of those."""
+    h = np.asarray(heights_m, dtype=np.float64).ravel()
+    e = np.asarray(extents_m, dtype=np.float64).ravel()
+    if h.shape != e.shape:
+        raise ValueError(f"{h.size} hull heights but {e.size} model extents")
+    idx = _largest_cluster(h, window_m)
+    if idx.size == 0:
+        return 1.75
+    posed = idx[np.isfinite(e[idx])]
+    if posed.size == 0 or np.mean(stature_m - e[posed]) <= window_m:
+        return float(np.clip(h[idx].mean(), 1.4, 2.1))
+    ok = np.isfinite(e) & (e > 0.5)
+    return stature_from_hull_heights(np.where(ok, h * stature_m / np.where(ok, e, 1.0), np.nan), window_m)
 
 
 def fallback_acquisition(heights_m, results: Sequence, n_registered: int) -> Acquisition:

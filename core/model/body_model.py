@@ -419,7 +419,12 @@ class BodyModel:
 
     def _rest_extents(self) -> tuple[np.ndarray, np.ndarray]:
         """World z of each segment's highest and lowest surface point at rest (root 0)."""
-        T = self.forward_kinematics(Pose.zero())
+        return self.segment_extents(Pose.zero())
+
+    def segment_extents(self, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+        """World z of each segment's highest and lowest surface point in ``pose``
+        (metres, exact: the super-quadrics' support functions along the vertical)."""
+        T = self.forward_kinematics(pose)
         up = T[:, :3, :3].transpose(0, 2, 1) @ np.array([0.0, 0.0, 1.0])   # (15, 3) local
         top = np.array([T[i, 2, 3] + s.shape.support(up[i]) for i, s in enumerate(self.segments)])
         bot = np.array([T[i, 2, 3] - s.shape.support(-up[i]) for i, s in enumerate(self.segments)])

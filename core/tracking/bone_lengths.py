@@ -75,8 +75,10 @@ class BoneLengthConfig:
     #: bones of BONE_CHILDREN
     bones: tuple[str, ...] = ("ankle_height", "thigh", "shank", "upper_arm", "forearm")
     #: hold the stature at the visual hull's height (the mean of the most frames within
-    #: 2 cm of each other, :func:`mocap.core.acquisition.stage.stature_from_hull_heights`):
-    #: the model is set to it first, and a change of the soles, shanks or thighs is taken
+    #: 2 cm of each other where the registered poses say those frames stand upright, else
+    #: each frame's height scaled by how much its pose shortens the model:
+    #: :func:`mocap.core.acquisition.stage.stature_from_hull_and_poses`): the model is set to it
+    #: after the registration, and a change of the soles, shanks or thighs is taken
     #: back from the trunk, so that the silhouettes split the measured height between
     #: them (the IoU alone let the model grow 4-7 cm taller, bending to fit)
     hull_stature: bool = True
@@ -384,13 +386,17 @@ def _fit_bone_lengths(model, rig, frames, config, tracking_config, floor_z_m, al
     numbers = [int(fr.frame) for fr in frames]
     initial = model
     stature = None
+    poses, confs = register_frames(model, rig, frames, tracking_config, progress=progress)
+    registered_with = model
     if config.hull_stature:
-        from ..acquisition.stage import stature_from_hull_heights
+        from ..acquisition.stage import stature_from_hull_and_poses
 
-        heights = [float(np.ptp(np.asarray(fr.voxels.centres)[:, 2]) + fr.voxels.voxel_size) for fr in frames
-                   if fr.voxels is not None and getattr(fr.voxels, "count", 0)]
-        if heights:
-            stature = stature_from_hull_heights(heights)
+        heights = [float(np.ptp(np.asarray(fr.voxels.centres)[:, 2]) + fr.voxels.voxel_size)
+                   if fr.voxels is not None and getattr(fr.voxels, "count", 0) else np.nan for fr in frames]
+        if np.isfinite(heights).any():
+            extents = [np.nan if p is None else float(np.ptp(np.concatenate(model.segment_extents(p))))
+                       for p in poses]
+            stature = stature_from_hull_and_poses(heights, extents, model.stature)
 
     def at_stature(m):
         for _ in range(3 if stature is not None else 0):  # the radii stay: height grows a little less
@@ -398,13 +404,12 @@ def _fit_bone_lengths(model, rig, frames, config, tracking_config, floor_z_m, al
         return m
 
     model = at_stature(model)
-    poses, confs = register_frames(model, rig, frames, tracking_config, progress=progress)
-    starts = [(model, poses, confs)]
+    starts = [(model, list(poses), list(confs))]
     for alt in alternatives:
         starts.append((at_stature(alt), list(poses), list(confs)))
     scored = []
     for k, (m, ps, cs) in enumerate(starts):
-        if floor_z_m is not None or m is not model:
+        if floor_z_m is not None or m is not registered_with:
             # the registration's poses know no floor (nor the other model): settle them
             tr = Tracker(m, rig, tracking_config)
             for i, (fr, p) in enumerate(zip(frames, ps)):

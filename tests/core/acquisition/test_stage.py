@@ -97,7 +97,8 @@ def test_acquire_from_synthetic_voxels_recovers_the_body(monkeypatch):
 
 
 def test_fallback_is_the_average_body_at_the_hull_height_and_says_so(tmp_path):
-    from mocap.core.acquisition.stage import fallback_acquisition, stature_from_hull_heights
+    from mocap.core.acquisition.stage import (fallback_acquisition, stature_from_hull_and_poses,
+                                              stature_from_hull_heights)
 
     h = [1.78, 1.80, 1.79, 1.20, 1.30, 1.81, 1.25]        # crouching frames
     assert stature_from_hull_heights(h) == pytest.approx(np.mean([1.78, 1.79, 1.80, 1.81]))
@@ -108,6 +109,9 @@ def test_fallback_is_the_average_body_at_the_hull_height_and_says_so(tmp_path):
     assert stature_from_hull_heights([]) == 1.75
     acq = fallback_acquisition(h, [None, None], 0)
     assert acq.method == "default" and abs(acq.model.stature - stature_from_hull_heights(h)) < 1e-6
+    # with the registered poses' extents: upright frames keep their cluster's height
+    extents = [1.75, 1.75, 1.76, 1.18, np.nan, 1.75, 1.22]
+    assert stature_from_hull_and_poses(h, extents, 1.75) == pytest.approx(stature_from_hull_heights(h))
     assert acq.key_frames == [] and acq.n_registered == 0
     s = acq.summary_dict()
     assert s["method"] == "default" and "NOT acquired" in s["line"]
@@ -116,3 +120,20 @@ def test_fallback_is_the_average_body_at_the_hull_height_and_says_so(tmp_path):
     w = acq.write(tmp_path)
     assert (tmp_path / "model.json").exists() and "NOT acquired" in (tmp_path / "summary.txt").read_text()
     assert "poses" not in w
+
+
+def test_stature_from_bending_frames_scales_each_by_its_pose():
+    """An exercise without an upright frame: the hull heights' mode is short, and the
+    registered poses' extents (a model of 1.70 m, each pose shortening it) scale every
+    frame's height back to the body's 1.80 m (within the hull's 2 cm voxel)."""
+    from mocap.core.acquisition.stage import stature_from_hull_and_poses, stature_from_hull_heights
+
+    rng = np.random.default_rng(3)
+    shorten = rng.uniform(0.90, 0.97, 25)               # each frame bends a little
+    heights = np.round(1.80 * shorten / 0.02) * 0.02     # the hull's 2 cm voxels
+    extents = 1.70 * shorten
+    extents[:3] = np.nan                                 # frames without a pose
+    assert 1.80 - stature_from_hull_heights(heights) > 0.05
+    assert stature_from_hull_and_poses(heights, extents, 1.70) == pytest.approx(1.80, abs=0.02)
+    with pytest.raises(ValueError, match="25 hull heights but 3"):
+        stature_from_hull_and_poses(heights, extents[:3], 1.70)

@@ -129,16 +129,19 @@ def test_fit_recovers_the_bone_lengths_of_the_synthetic_body(take):
 
 
 def test_the_stature_is_held_at_the_hulls_height(take):
-    """With hull_stature the model starts at the hull's height and keeps it while the
-    thighs and the soles change (the trunk gives back what they take)."""
+    """With hull_stature the model is set to the hull's height and keeps it while the
+    thighs and the soles change (the trunk gives back what they take).  This take bends
+    in every frame (its hull heights' mode is 70 mm short of the body), so each frame's
+    height is scaled by how much its registered pose shortens the model."""
     from mocap.core.acquisition.stage import stature_from_hull_heights
 
     heights = [np.ptp(fr.voxels.centres[:, 2]) + fr.voxels.voxel_size for fr in take.frames]
+    assert take.truth.stature - stature_from_hull_heights(heights) > 0.05
     start = lengthened(take.truth, "thigh", -0.04)
     cfg = BoneLengthConfig(bones=("ankle_height", "thigh"), rounds=1, min_frames=4)
     fit = fit_bone_lengths(start, take.prep.rig, take.frames, cfg, TCFG)
-    assert fit.model.stature == pytest.approx(stature_from_hull_heights(heights), abs=2e-3)
-    assert fit.changes_m["stature"] == pytest.approx(stature_from_hull_heights(heights) - start.stature, abs=1e-9)
+    assert fit.model.stature == pytest.approx(take.truth.stature, abs=0.025)
+    assert fit.changes_m["stature"] == pytest.approx(fit.model.stature - start.stature, abs=3e-3)
     assert "from the hull" in fit.message
 
 
