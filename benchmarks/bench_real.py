@@ -26,9 +26,13 @@ checks that need no ground truth (:mod:`mocap.core.tracking.quality`, report/qua
   (status tracked or reinitialised: confidence >= [tracking] min_confidence),
   ``_touching_flagged`` (frames flagged "touching" in poses.json) and
   ``_touching_frames_quality`` (the same test run again by the quality check);
-* ``real_<take>_acquisition_registered`` (bottom-up registered frames of those examined),
-  ``_acquisition_default_model`` (1: too few registered, the average body at the hull's
-  stature was used), ``_stature_m``, ``_refinement_key_frames`` (frames of the first
+* ``real_<take>_acquisition_registered``: frames registered for the acquisition, by the
+  model where the bone lengths were fitted to the silhouettes (of ``_acquisition_fitted_frames``,
+  :mod:`mocap.core.tracking.bone_lengths`), else by bottom-up;
+  ``_acquisition_bottomup_registered`` (bottom-up registered frames of the ``_acquisition_examined``),
+  ``_acquisition_own_model`` (1: the subject's own model, acquired from the key frames or
+  fitted to the silhouettes), ``_acquisition_default_model`` (1: the average body at the
+  hull's stature, unfitted), ``_stature_m``, ``_refinement_key_frames`` (frames of the first
   tracking pass whose silhouettes refined the average body's girths, 0: not refined,
   :mod:`mocap.core.tracking.refinement`), ``_girth_scale_<group>_x`` / ``_y`` (the refined x0 and
   y0 over the average body's) and ``_background_corrected_<camera>`` (fraction of the
@@ -162,6 +166,7 @@ def _end_to_end(path, tag: str, cfg, out_dir, background_from=()) -> dict:
     q = rep.get("quality", {})
     st = rep.get("status", {})
     acq = res.summary.get("acquisition", {})
+    bl = acq.get("bone_lengths") or {}
     F = int(rep.get("frames", 0))
     out = {
         f"real_{tag}_frames": F,
@@ -171,9 +176,12 @@ def _end_to_end(path, tag: str, cfg, out_dir, background_from=()) -> dict:
         f"real_{tag}_touching_frames_quality": int(q.get("touching_frames", 0)),
         f"real_{tag}_left_right_consistency": float(q.get("left_right_consistency", float("nan"))),
         f"real_{tag}_confidence_mean": float(rep.get("confidence_mean", float("nan"))),
-        f"real_{tag}_acquisition_registered": int(acq.get("registered", 0)),
+        f"real_{tag}_acquisition_registered": int(sum(bl.get("registered", []))) if bl else int(acq.get("registered", 0)),
+        f"real_{tag}_acquisition_bottomup_registered": int(acq.get("registered", 0)),
         f"real_{tag}_acquisition_examined": int(acq.get("frames_examined", 0)),
+        f"real_{tag}_acquisition_fitted_frames": len(bl.get("frames", [])) if bl else 0,
         f"real_{tag}_acquisition_default_model": int(acq.get("method") == "default"),
+        f"real_{tag}_acquisition_own_model": int(acq.get("method") in ("acquired", "silhouettes")),
         f"real_{tag}_stature_m": float(acq.get("stature_m", float("nan"))),
         f"real_{tag}_refinement_key_frames": len((acq.get("refinement") or {}).get("key_frames", [])),
         f"real_{tag}_e2e_fps": F / max(wall, 1e-9),
@@ -210,8 +218,10 @@ def run(quick: bool = False, verbose: bool = False, end_to_end: bool = True) -> 
     out.update(_take_metrics(base / "Demo_Batch" / "Trial_2", "trial2", quick, verbose, cfg=cfg, step=step))
     if end_to_end:
         e2e = ROOT / "build" / "cache" / "bench_real"
-        # 4 cameras, no plates: too few frames register to acquire the model (measured and
-        # reported), so the end-to-end runs accept the average body at the measured height
+        # 4 cameras, no plates: bottom-up registers too few frames for the key-frame
+        # acquisition, and the bone lengths are fitted to the silhouettes from the average
+        # body (acquisition_own_model); the fallback stays allowed so that a take the
+        # silhouettes do not register either is still tracked and measured
         ecfg = load_config(overrides=["take.image_scale=0.5", "acquisition.fallback_default_model=true"]
                            + (["take.stop=40"] if quick else []))
         out.update(_end_to_end(base / "Demo_SinglePerson", "single", ecfg, e2e / "single"))

@@ -103,7 +103,8 @@ def fit_lengths(prep, acq, cfg: Config, progress=None):
         if progress is not None:
             progress(min(done[0] / total, 1.0), "bone lengths from the silhouettes")
 
-    frames = [dc_replace(fr, bottom_up=by_frame.get(fr.frame)) for fr in frame_stages(prep, chosen, bottom_up=False)]
+    frames = [dc_replace(fr, bottom_up=by_frame.get(fr.frame), masks=subject_silhouettes(prep, fr, cfg))
+              for fr in frame_stages(prep, chosen, bottom_up=False)]
     # beside the key-frame acquisition's model, the average body: on real bodies the
     # bottom-up skeletons' joints can be further off than the average proportions
     from ..model.anthropometry import default_model
@@ -111,6 +112,20 @@ def fit_lengths(prep, acq, cfg: Config, progress=None):
     alts = [default_model(acq.model.stature)] if acq.method == "acquired" else []
     return fit_bone_lengths(acq.model, prep.rig, frames, bcfg, cfg.tracking, floor_z_m=cfg.visual_hull.floor_z_m,
                             alternatives=alts, progress=step)
+
+
+def subject_silhouettes(prep, fr, cfg: Config) -> list:
+    """A frame's silhouettes cut to its subject (:func:`mocap.core.vision.subject.subject_masks`),
+    as the tracker explains them with ``[tracking] subject_masks``: the masks of the
+    background subtraction hold clutter the carving removed (on footage without plates,
+    the Pose2Sim demo, the model's IoU with the raw masks was 0.39-0.49 where the cut
+    masks give 0.7-0.8).  The raw masks where that is off or the frame has no subject."""
+    from ..vision.subject import subject_masks
+
+    if not cfg.tracking.subject_masks or fr.voxels is None or not fr.voxels.count:
+        return list(fr.masks)
+    full = prep.carver.carve_frame(fr.masks, allow_empty=True).voxels
+    return subject_masks(prep.rig, fr.masks, full, fr.voxels)
 
 
 def write_length_report(fit, prep, folder: Path) -> None:

@@ -20,9 +20,9 @@ So here, analysis by synthesis over the frames the acquisition examined:
    with that reason;
 2. **profiles** (:func:`profile_lengths`): the stature and, one group at a time, each
    bone's length (both sides together) is tried at ``2 * steps + 1`` lengths around the
-   current one; at every trial each registered frame's pose is re-fitted to its
-   silhouettes (started from the fit at the trial next to it towards the current
-   length, as :func:`mocap.core.acquisition.bone_profile.profile_bone_lengths` does for
+   current one (``2 * later_steps + 1`` in later rounds); at every trial each registered
+   frame's pose is re-fitted to its silhouettes (started from the fit at the trial next
+   to it towards the current length, as :func:`mocap.core.acquisition.bone_profile.profile_bone_lengths` does for
    the voxel error) and scored by the model-silhouette IoU; the vertex of the
    least-squares parabola through the mean IoUs gives the length.  A later round
    repeats this at a third of the step.  Frames where the limb is straight hardly
@@ -83,13 +83,17 @@ class BoneLengthConfig:
     #: them (the IoU alone let the model grow 4-7 cm taller, bending to fit)
     hull_stature: bool = True
     #: fit the girths to the silhouettes' widths (:func:`mocap.core.tracking.refinement.refine_girths`)
-    #: before each round: a model thinner than the clothed body would be lengthened into
-    #: the silhouette wherever that adds overlap
+    #: before the frames are judged registered and before each round: a model thinner
+    #: than the clothed body would be lengthened into the silhouette wherever that adds
+    #: overlap, and the average body's IoU on a heavier subject stays low at any pose
     girths: bool = True
     #: the first round's step between trial lengths, metres (a third of it each round after)
     step_m: float = 0.03
     #: trials each side of the current length
     steps: int = 2
+    #: trials each side in the rounds after the first (their steps are a third as long:
+    #: the first round's parabola has put each length within about a step of its best)
+    later_steps: int = 1
     #: profile rounds
     rounds: int = 2
     #: solver iterations per frame and trial length
@@ -107,9 +111,10 @@ class BoneLengthConfig:
             raise ConfigError(f"[bone_lengths] need 1 <= min_frames <= frames, got {self.min_frames} and {self.frames}")
         if not 0 <= self.min_confidence < 1:
             raise ConfigError(f"[bone_lengths] min_confidence must be in [0, 1), got {self.min_confidence}")
-        if not (self.step_m > 0 and self.steps >= 1 and self.rounds >= 1 and self.iterations >= 1):
-            raise ConfigError("[bone_lengths] need step_m > 0 metres and steps, rounds, iterations >= 1, got "
-                              f"{self.step_m}, {self.steps}, {self.rounds}, {self.iterations}")
+        if not (self.step_m > 0 and self.steps >= 1 and self.later_steps >= 1 and self.rounds >= 1
+                and self.iterations >= 1):
+            raise ConfigError("[bone_lengths] need step_m > 0 metres and steps, later_steps, rounds, iterations >= 1, "
+                              f"got {self.step_m}, {self.steps}, {self.later_steps}, {self.rounds}, {self.iterations}")
         if not self.max_change_m > 0:
             raise ConfigError(f"[bone_lengths] max_change_m must be > 0 metres, got {self.max_change_m}")
 
@@ -333,8 +338,8 @@ def profile_lengths(model: BodyModel, rig, frames: Sequence, poses: Sequence[Pos
 
             model, _scales, _n = refine_girths(model, poses, rig, [fr.masks for fr in frames])
         step = config.step_m / 3 ** rnd
-        deltas = step * np.arange(-config.steps, config.steps + 1)
-        mid = config.steps
+        mid = config.steps if rnd == 0 else config.later_steps
+        deltas = step * np.arange(-mid, mid + 1)
         for bone in config.bones:
             trials = [_trial(model, bone, float(d), config.hull_stature) for d in deltas]
             trackers = [Tracker(m, rig, tracking_config) for m in trials]
@@ -415,9 +420,11 @@ def _fit_bone_lengths(model, rig, frames, config, tracking_config, floor_z_m, al
             for i, (fr, p) in enumerate(zip(frames, ps)):
                 if p is not None:
                     ps[i], cs[i] = _fit(m, tr, _Frame(tr, fr), p, 2 * config.iterations, floor_z_m)
-        if len(starts) > 1 and config.girths:
-            # compared with their girths fitted alike: a model whose radii came from the
-            # hull's voxels is not better placed for it
+        if config.girths:
+            # compared with their girths fitted alike (a model whose radii came from the
+            # hull's voxels is not better placed for it), and registered with them: the
+            # average body on a clothed or heavier subject, or on silhouettes that hold
+            # clutter (footage without plates), explains them poorly at any pose
             from .refinement import refine_girths
 
             have = [i for i, p in enumerate(ps) if p is not None]

@@ -124,7 +124,7 @@ def test_fit_recovers_the_bone_lengths_of_the_synthetic_body(take):
     assert "8 of 8 frames" in fit.message
     # the profiles' best trial of the last round is no worse than its first
     for (bone, rnd), (d, s) in fit.profiles.items():
-        assert len(d) == 2 * cfg.steps + 1 and np.all(np.isfinite(s))
+        assert len(d) == 2 * (cfg.steps if rnd == 0 else cfg.later_steps) + 1 and np.all(np.isfinite(s))
     assert set(fit.summary_dict()) >= {"frames", "registered", "confidences", "changes_mm", "stature_m"}
 
 
