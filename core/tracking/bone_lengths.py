@@ -39,7 +39,7 @@ from ..errors import ConfigError
 from ..model.body_model import SEGMENTS, BodyModel, Pose
 
 __all__ = ["BoneLengthConfig", "BoneLengthFit", "register_frames", "profile_lengths", "fit_bone_lengths",
-           "BONE_CHILDREN"]
+           "choose_start", "BONE_CHILDREN"]
 
 _SEG = {name: i for i, name in enumerate(SEGMENTS)}
 
@@ -100,6 +100,10 @@ class BoneLengthConfig:
     iterations: int = 4
     #: no bone changes by more than this in all, metres
     max_change_m: float = 0.15
+    #: the given model (the key-frame acquisition's) is the profiles' start over the
+    #: average body only where its frames' IoUs are higher by this many standard errors
+    #: of their paired differences (:func:`choose_start`; 0: the higher mean IoU)
+    start_margin_se: float = 2.0
 
     def __post_init__(self):
         object.__setattr__(self, "bones", tuple(self.bones))
@@ -109,6 +113,8 @@ class BoneLengthConfig:
                               f"{', '.join(map(repr, _PSEUDO + tuple(BONE_CHILDREN)))}")
         if not 1 <= self.min_frames <= self.frames:
             raise ConfigError(f"[bone_lengths] need 1 <= min_frames <= frames, got {self.min_frames} and {self.frames}")
+        if not self.start_margin_se >= 0:
+            raise ConfigError(f"[bone_lengths] start_margin_se must be >= 0 standard errors, got {self.start_margin_se}")
         if not 0 <= self.min_confidence < 1:
             raise ConfigError(f"[bone_lengths] min_confidence must be in [0, 1), got {self.min_confidence}")
         if not (self.step_m > 0 and self.steps >= 1 and self.later_steps >= 1 and self.rounds >= 1
@@ -435,7 +441,7 @@ def _fit_bone_lengths(model, rig, frames, config, tracking_config, floor_z_m, al
             starts[k] = (m, ps, cs)
         got = [c for p, c in zip(ps, cs) if p is not None]
         scored.append(float(np.mean(got)) if got else 0.0)
-    pick = int(np.argmax(scored))
+    pick = choose_start(starts, scored, config.start_margin_se)
     model, poses, confs = starts[pick]
     ok = [p is not None and c >= config.min_confidence for p, c in zip(poses, confs)]
     fit = BoneLengthFit(model=initial, initial_model=initial, frames=numbers, confidences=confs, registered=ok,
@@ -463,6 +469,25 @@ def _fit_bone_lengths(model, rig, frames, config, tracking_config, floor_z_m, al
     fit.message = (f"bone lengths fitted to the silhouettes of {n} of {len(frames)} frames "
                    f"(mean IoU {np.mean([confs[i] for i in use]):.3f}{held}): {parts} mm")
     return fit
+
+
+def choose_start(starts, scored, margin_se: float) -> int:
+    """Which start the profiles begin from: the best mean IoU (``scored``), except that the
+    given model (index 0) must beat the best alternative (the average body, a prior) by
+    ``margin_se`` standard errors of the frames' paired IoU differences.  The key-frame
+    acquisition's lengths come from bottom-up joints with biases of several centimetres
+    on clothed bodies; where the silhouettes explain both starts alike they do not
+    vouch for them, and the prior is the safer start."""
+    pick = int(np.argmax(scored))
+    if pick != 0 or len(starts) < 2 or margin_se <= 0:
+        return pick
+    alt = 1 + int(np.argmax(scored[1:]))
+    d = np.array([a - b for pa, a, pb, b in zip(starts[0][1], starts[0][2], starts[alt][1], starts[alt][2])
+                  if pa is not None and pb is not None])
+    if d.size < 2:
+        return pick
+    se = float(np.std(d, ddof=1) / np.sqrt(d.size))
+    return 0 if float(np.mean(d)) > margin_se * se else alt
 
 
 def progress_steps(n_frames: int, config: BoneLengthConfig) -> int:

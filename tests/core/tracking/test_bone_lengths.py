@@ -151,3 +151,25 @@ def test_too_few_registered_frames_keep_the_model(take):
     fit = fit_bone_lengths(take.truth, take.prep.rig, take.frames[:3], cfg, TCFG)
     assert fit.model is take.truth and fit.n_registered == 0
     assert "bone lengths kept: 0 of 3 frames" in fit.message
+
+
+def test_the_key_frame_model_starts_only_where_it_explains_the_frames_better():
+    """choose_start: the given model (index 0) over the average body (index 1) only when
+    its frames' IoUs are higher by 2 standard errors of the paired differences."""
+    from mocap.core.tracking.bone_lengths import choose_start
+
+    rng = np.random.default_rng(0)
+    base = rng.uniform(0.70, 0.80, 20)
+    poses = [object()] * 20
+    tie = base + rng.normal(0.002, 0.01, 20)            # higher on average, within the noise
+    clear = base + 0.01 + rng.normal(0.0, 0.002, 20)    # higher in every frame
+    for other, margin, want in ((tie, 2.0, 1), (clear, 2.0, 0), (tie, 0.0, int(np.mean(tie) < np.mean(base))),
+                                (base - 0.01, 2.0, 1)):
+        starts = [(None, poses, list(other)), (None, poses, list(base))]
+        scored = [float(np.mean(other)), float(np.mean(base))]
+        assert choose_start(starts, scored, margin) == want, (margin, scored)
+    # frames without a pose in either start are left out of the pairs
+    starts = [(None, [None] * 18 + poses[:2], list(clear)), (None, poses, list(base))]
+    assert choose_start(starts, [float(np.mean(clear)), float(np.mean(base))], 2.0) == 0
+    with pytest.raises(ConfigError, match="start_margin_se"):
+        BoneLengthConfig(start_margin_se=-1.0)
