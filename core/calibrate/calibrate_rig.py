@@ -70,6 +70,11 @@ __all__ = ["calibrate", "solve_calibration", "coverage", "open_footage", "detect
 MIN_COVERAGE = 0.25  # below this fraction of the image covered by corners, warn (distortion poorly determined)
 CHARUCO_OFFSET_PX = 0.5  # OpenCV's ChArUco corners minus the pixel-centre convention (the start of our refinement)
 MARGIN_PX = 1.0  # refinement window: this far inside the chessboard X (gradient stencil, blur)
+# the robust loss's scale: this many times the first pass's median corner residual, within
+# this range (pixels).  Below the corners' own noise the loss weighs good corners down too
+# (soft_l1 gives a corner at 1 median a weight of 1 / sqrt(1 + 1 / 9) = 0.95 at 3 medians,
+# 0.71 at 1); the outliers are dropped by the rounds of rejection, not by the loss.
+LOSS_SCALE_MEDIANS, LOSS_SCALE_RANGE_PX = 3.0, (0.25, 3.0)
 
 
 # ---------------------------------------------------------------------- footage
@@ -719,8 +724,8 @@ def solve_calibration(det: Detections, board: Board, *, floor_frame: int | None 
     # -- bundle adjustment: poses first, then with the lenses, then without outliers
     prob = _Problem(obj, uv, cam, fidx, C, len(frames), root, n_dist, False)
     cams_x, _, frames_x, r0 = bundle_adjust(prob, cams0, intr0, frames0, max_iter=30)
-    # the loss scale follows the corners' accuracy: twice the median residual, 0.25-1 px
-    f_scale = float(np.clip(2.0 * np.median(np.linalg.norm(r0, axis=1)), 0.25, 1.0))
+    # the loss scale follows the corners' accuracy (LOSS_SCALE_MEDIANS)
+    f_scale = float(np.clip(LOSS_SCALE_MEDIANS * np.median(np.linalg.norm(r0, axis=1)), *LOSS_SCALE_RANGE_PX))
     intr = intr0
     keep = np.ones(len(cam), bool)
     full = _Problem(obj, uv, cam, fidx, C, len(frames), root, n_dist, False)
