@@ -165,9 +165,10 @@ def bundle_adjust(prob: BAProblem, cams0, intr0, frames0, *, max_iter: int = 100
     n_dist), ``frames0`` (F, 6) board -> world.  ``intr_prior``: ``(values (C, 4 + n_dist),
     sigmas (C, 4 + n_dist))`` or None.  Returns ``(cams, intr, frames, errors (M, 2) px)``;
     ``info`` (a dict) receives ``iterations``, ``cost`` and ``converged``, and with
-    ``covariance`` ``camera_covariance``: (C, pc, pc) the covariance of each camera's
-    parameters (rvec, tvec, free intrinsics) for unit pixel noise, frames marginalised
-    (the inverse of the reduced camera system; the root's pose rows are zero).
+    ``covariance`` ``covariance``: (C * pc, C * pc) the covariance of all cameras'
+    parameters (camera by camera: rvec, tvec, free intrinsics) for unit pixel noise, frames
+    marginalised (the inverse of the reduced camera system; the root's pose rows are zero),
+    and ``camera_covariance``: its (C, pc, pc) diagonal blocks.
     """
     C, F, M = prob.C, prob.F, len(prob.cam)
     free = list(prob.free) if prob.refine else []
@@ -269,13 +270,15 @@ def bundle_adjust(prob: BAProblem, cams0, intr0, frames0, *, max_iter: int = 100
     if info is not None:
         info.update(iterations=it, cost=cost, converged=converged)
         if covariance:
-            info["camera_covariance"] = _camera_covariance(prob, jacobians, w, active, p_w, C, F, pc, nf,
-                                                           by_cam, by_frame, by_pair)
+            full = _camera_covariance(prob, jacobians, w, active, p_w, C, F, pc, nf, by_cam, by_frame, by_pair)
+            info["covariance"] = full
+            info["camera_covariance"] = np.stack([full[c * pc:(c + 1) * pc, c * pc:(c + 1) * pc] for c in range(C)])
     return cams, intr, frames, e
 
 
 def _camera_covariance(prob, jacobians, w, active, p_w, C, F, pc, nf, by_cam, by_frame, by_pair):
-    """Per-camera blocks of (J^T W J)^-1 with the frames eliminated (unit pixel variance)."""
+    """(J^T W J)^-1 of all cameras' parameters with the frames eliminated (unit pixel variance),
+    (C * pc, C * pc), camera by camera (rvec, tvec, free intrinsics); the root's pose rows zero."""
     Jc, Jf = jacobians()
     U, V, Wf, _, _ = _normal_equations(Jc, Jf, w, np.zeros((len(w), 2)), by_cam, by_frame, by_pair, F, C, pc)
     if p_w is not None:
@@ -289,4 +292,4 @@ def _camera_covariance(prob, jacobians, w, active, p_w, C, F, pc, nf, by_cam, by
     S = A - np.einsum("fai,fij,fbj->ab", Wf, Vinv, Wf)
     cov = np.zeros_like(S)
     cov[np.ix_(active, active)] = np.linalg.pinv(S[np.ix_(active, active)])
-    return np.stack([cov[c * pc:(c + 1) * pc, c * pc:(c + 1) * pc] for c in range(C)])
+    return cov

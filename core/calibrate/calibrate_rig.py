@@ -481,7 +481,8 @@ class CalibrationResult:
 
     ``per_camera``: name -> {frames_seen, intrinsic_views, intrinsic_rms_px, coverage (fraction
     of the image inside the hull of its corners), observations, rejected, median_px, p95_px,
-    rms_px, focal_sd_frac, centre_sd_mm (one standard deviation from the adjustment's
+    rms_px, focal_sd_frac, centre_sd_rig_mm (the rig as a whole: after a rigid alignment of
+    all centres), centre_sd_mm (one standard deviation from the adjustment's
     covariance at the measured corner noise, centres relative to camera ``gauge``)};
     ``warnings``: cameras whose lens is poorly determined; ``board_R`` / ``board_t``: board -> world poses
     (F, 3, 3) / (F, 3) metres of the adjusted ``frames``; ``tree``: (parent, child, shared
@@ -526,10 +527,10 @@ class CalibrationResult:
         for cam in self.rig:
             s = self.per_camera[cam.name]
             lines.append(f"{cam.name:>10} {s['frames_seen']:>6} {100 * s['coverage']:>5.0f}% {cam.K[0, 0]:>9.1f} "
-                         f"{100 * s['focal_sd_frac']:>6.2f} {s['centre_sd_mm']:>6.1f}mm {s['median_px']:>7.3f} "
+                         f"{100 * s['focal_sd_frac']:>6.2f} {s['centre_sd_rig_mm']:>6.1f}mm {s['median_px']:>7.3f} "
                          f"{s['p95_px']:>7.3f} {s['rms_px']:>7.3f} {s['rejected']:>7}")
-        lines.append(f"(+-: one standard deviation from the adjustment at the measured corner noise; centres "
-                     f"relative to camera '{self.gauge}')")
+        lines.append("(+-: one standard deviation from the adjustment at the measured corner noise; centres "
+                     "relative to the rest of the rig, its rigid motion taken out)")
         lines += ["warning: " + w for w in self.warnings]
         return "\n".join(lines)
 
@@ -624,18 +625,46 @@ def coverage(det: Detections, k: int) -> float:
     return float(cv2.contourArea(cv2.convexHull(uv.astype(np.float32)))) / float(w * h)
 
 
-def _centre_sd_mm(cams, cov, k) -> float:
-    """RMS (over the axes) standard deviation of camera ``k``'s centre from the (rvec, tvec)
-    covariance block, by a numerical Jacobian of c = -R^T t; millimetres."""
+def _centre_jacobian(p6) -> np.ndarray:
+    """d c / d (rvec, tvec) (3, 6) of a camera centre c = -R^T t, by central differences."""
     def centre(p):
         R = rodrigues_batch(p[:3])[0]
         return -R.T @ p[3:6]
-    p0, J = cams[k, :6], np.zeros((3, 6))
+    J = np.zeros((3, 6))
     for j in range(6):
         d = np.zeros(6)
         d[j] = 1e-6
-        J[:, j] = (centre(p0 + d) - centre(p0 - d)) / 2e-6
+        J[:, j] = (centre(p6 + d) - centre(p6 - d)) / 2e-6
+    return J
+
+
+def _centre_sd_mm(cams, cov, k) -> float:
+    """RMS (over the axes) standard deviation of camera ``k``'s centre from the (rvec, tvec)
+    covariance block, by a numerical Jacobian of c = -R^T t; millimetres."""
+    J = _centre_jacobian(cams[k, :6])
     return float(1000 * np.sqrt(np.trace(J @ cov[:6, :6] @ J.T)))
+
+
+def _rig_centre_sd_mm(cams, cov_full, pc: int) -> np.ndarray:
+    """(C,) the cameras' centre standard deviations (RMS over the axes, mm, unit pixel noise)
+    of the rig as a whole: the centres' covariance (relative to the gauge camera) with the
+    rigid motions of the whole rig projected out, i.e. the errors left after aligning the
+    calibrated centres rigidly (least squares) onto the true ones, as the benchmark scores
+    them; the gauge camera gets its share too."""
+    C = len(cams)
+    J = np.zeros((3 * C, C * pc))
+    for k in range(C):
+        J[3 * k:3 * k + 3, k * pc:k * pc + 6] = _centre_jacobian(cams[k, :6])
+    S = J @ cov_full @ J.T
+    centres = np.array([-rodrigues_batch(c[:3])[0].T @ c[3:6] for c in cams])
+    d = centres - centres.mean(axis=0)
+    B = np.zeros((3 * C, 6))  # linearised rigid motion: c_k -> c_k + tau + omega x d_k
+    for k in range(C):
+        B[3 * k:3 * k + 3, :3] = np.eye(3)
+        B[3 * k:3 * k + 3, 3:] = -np.array([[0, -d[k, 2], d[k, 1]], [d[k, 2], 0, -d[k, 0]], [-d[k, 1], d[k, 0], 0]])
+    P = np.eye(3 * C) - B @ np.linalg.pinv(B)
+    Sa = P @ S @ P.T
+    return 1000 * np.sqrt(np.array([np.trace(Sa[3 * k:3 * k + 3, 3 * k:3 * k + 3]) for k in range(C)]))
 
 
 def solve_calibration(det: Detections, board: Board, *, floor_frame: int | None = None, origin_corner: int = 0,
@@ -778,6 +807,7 @@ def solve_calibration(det: Detections, board: Board, *, floor_frame: int | None 
 
     # -- statistics, uncertainty (the adjustment's covariance at the measured pixel noise), warnings
     fx_col = 6 + list(free).index(0) if refine_intrinsics and 0 in free else None
+    rig_sd = _rig_centre_sd_mm(cams_x, info["covariance"], cov.shape[1])
     for k, name in enumerate(names):
         e = err[(cam == k) & keep]
         s = stats[name]
@@ -787,12 +817,13 @@ def solve_calibration(det: Detections, board: Board, *, floor_frame: int | None 
                   "rms_px": float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan"),
                   "focal_sd_frac": (float(sigma * np.sqrt(cov[k, fx_col, fx_col]) / intr[k, 0])
                                     if fx_col is not None else 0.0),
-                  "centre_sd_mm": sigma * _centre_sd_mm(cams_x, cov[k], k) if k != root else 0.0})
+                  "centre_sd_mm": sigma * _centre_sd_mm(cams_x, cov[k], k) if k != root else 0.0,
+                  "centre_sd_rig_mm": float(sigma * rig_sd[k])})
         if s["coverage"] < min_coverage:
             warnings.append(f"camera '{name}': the board covered only {100 * s['coverage']:.1f} % of its image "
                             f"(under {100 * min_coverage:.0f} %): its lens distortion and focal length are "
                             f"poorly determined (focal length +-{100 * s['focal_sd_frac']:.2f} %, centre "
-                            f"+-{s['centre_sd_mm']:.0f} mm); hold the board near this camera and sweep it over "
+                            f"+-{s['centre_sd_rig_mm']:.0f} mm); hold the board near this camera and sweep it over "
                             f"its whole image, edges and corners too (the capture protocol's step 2), or "
                             f"hold the principal points near the image centres (--principal-prior 0.01)")
     e = err[keep]

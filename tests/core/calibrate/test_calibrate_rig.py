@@ -31,6 +31,13 @@ def _angle(Ra, Rb):
     return np.degrees(np.arccos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1, 1)))
 
 
+def _aligned(P, Q):
+    """Centres ``P`` (n, 3) moved rigidly (least squares) onto ``Q``: the rig's own shape."""
+    U, _, Vt = np.linalg.svd((P - P.mean(0)).T @ (Q - Q.mean(0)))
+    Ra = (U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt).T
+    return (P - P.mean(0)) @ Ra.T + Q.mean(0)
+
+
 @pytest.fixture(scope="module")
 def footage(tmp_path_factory):
     d = tmp_path_factory.mktemp("board_take")
@@ -216,18 +223,25 @@ def test_bundle_adjustment_with_lenses_converges_to_one_minimum():
 
 
 def test_reported_uncertainty_matches_the_scatter():
-    """The focal-length standard deviation the calibration reports is what repeated noisy
-    calibrations of the same rig scatter by (within a factor of two)."""
+    """The focal-length and rig-centre standard deviations the calibration reports are what
+    repeated noisy calibrations of the same rig scatter by (within a factor of two); the
+    centres' after a rigid alignment of the whole rig onto the truth, as the benchmark
+    scores them (the gauge camera has its share: the alignment spreads the error over all)."""
     rig = ring_rig(4, seed=3)
-    f_est, sds = [], []
+    f_est, sds, c_err, c_sds = [], [], [], []
     for seed in range(8):
         res = solve_calibration(_projected_detections(rig, 30, 0.5, seed=100 + seed), BOARD,
                                 world_from_camera="cam01", max_intrinsic_views=10)
         f_est.append([c.K[0, 0] / g.K[0, 0] - 1 for c, g in zip(res.rig, rig)])
         sds.append([res.per_camera[n]["focal_sd_frac"] for n in rig.names])
+        c_err.append(np.linalg.norm(_aligned(res.rig.centers, rig.centers) - rig.centers, axis=1))
+        c_sds.append([res.per_camera[n]["centre_sd_rig_mm"] / 1000 for n in rig.names])
     scatter = np.sqrt(np.mean(np.square(f_est), axis=0))   # around the truth
     ratio = scatter / np.mean(sds, axis=0)
     assert np.all((ratio > 0.33) & (ratio < 2.5)), ratio   # 8 draws: the RMS itself scatters by ~25 %
+    ratio = np.sqrt(np.mean(np.square(c_err), axis=0)) / np.mean(c_sds, axis=0)
+    assert np.all((ratio > 0.33) & (ratio < 2.5)), ratio
+    assert np.all(np.array(c_sds) > 0)
 
 
 def test_a_camera_whose_board_views_cover_little_of_its_image_is_warned_about(tmp_path):
@@ -277,10 +291,7 @@ def test_the_documented_protocol_covers_every_camera_and_calibrates_it():
     for name, p in (("protocol", protocol_board_poses(BOARD, rig4, 100, seed=7)), ("waved", None)):
         res = solve_calibration(_projected_detections(rig4, 100, 0.3, seed=7, poses=p), BOARD,
                                 world_from_camera="cam01", max_intrinsic_views=10)
-        P, Q = res.rig.centers, rig4.centers
-        U, _, Vt = np.linalg.svd((P - P.mean(0)).T @ (Q - Q.mean(0)))
-        Ra = (U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt).T
-        errs[name] = np.linalg.norm((P - P.mean(0)) @ Ra.T + Q.mean(0) - Q, axis=1).max()
+        errs[name] = np.linalg.norm(_aligned(res.rig.centers, rig4.centers) - rig4.centers, axis=1).max()
         if name == "protocol":
             assert not res.warnings
             assert max(abs(c.K[0, 0] / g.K[0, 0] - 1) for c, g in zip(res.rig, rig4)) < 0.003  # 0.13 %
