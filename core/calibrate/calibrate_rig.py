@@ -72,9 +72,11 @@ CHARUCO_OFFSET_PX = 0.5  # OpenCV's ChArUco corners minus the pixel-centre conve
 MARGIN_PX = 1.0  # refinement window: this far inside the chessboard X (gradient stencil, blur)
 # the robust loss's scale: this many times the first pass's median corner residual, within
 # this range (pixels).  Below the corners' own noise the loss weighs good corners down too
-# (soft_l1 gives a corner at 1 median a weight of 1 / sqrt(1 + 1 / 9) = 0.95 at 3 medians,
-# 0.71 at 1); the outliers are dropped by the rounds of rejection, not by the loss.
-LOSS_SCALE_MEDIANS, LOSS_SCALE_RANGE_PX = 3.0, (0.25, 3.0)
+# (soft_l1 gives a corner at the median a weight of 1 / sqrt(1 + 1 / 4) = 0.89 at 2 medians,
+# 0.65 at the former cap of 1 px with 1 px of corner noise); the outliers are dropped by the
+# rounds of rejection.  3 medians weighed the rendered corners' tail (oblique views) too much:
+# 648x484 protocol footage 1.55 -> 1.94 mm.
+LOSS_SCALE_MEDIANS, LOSS_SCALE_RANGE_PX = 2.0, (0.25, 3.0)
 
 
 # ---------------------------------------------------------------------- footage

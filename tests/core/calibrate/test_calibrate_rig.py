@@ -299,17 +299,17 @@ def test_the_documented_protocol_covers_every_camera_and_calibrates_it():
 
 
 def test_the_robust_loss_keeps_the_precision_of_least_squares(monkeypatch):
-    """On Gaussian corner noise (1 px) the robust loss, at its scale of 3 x the median
-    residual, reports the focal lengths within 5 % as precise as plain least squares does
-    (the loss's earlier scale, 2 medians and at most 1 px, gave 21 % more: it weighed the
-    good corners down)."""
+    """On Gaussian corner noise (1 px) the robust loss, at its scale of 2 x the median
+    residual (up to 3 px), reports the focal lengths within 8 % as precise as plain least
+    squares does (measured 5 %; the scale's earlier cap of 1 px gave 21 % more: it weighed
+    the good corners down)."""
     rig = ring_rig(4, seed=3)
     det = _projected_detections(rig, 60, 1.0, seed=21)
     robust = solve_calibration(det, BOARD, world_from_camera="cam01", max_intrinsic_views=10)
     monkeypatch.setattr(calibrate_rig, "LOSS_SCALE_RANGE_PX", (1e4, 1e4))  # soft_l1 ~ least squares
     plain = solve_calibration(det, BOARD, world_from_camera="cam01", max_intrinsic_views=10)
     ratio = [robust.per_camera[n]["focal_sd_frac"] / plain.per_camera[n]["focal_sd_frac"] for n in rig.names]
-    assert max(ratio) < 1.05, ratio
+    assert max(ratio) < 1.08, ratio
 
 
 def test_separate_camera_groups_are_named():
