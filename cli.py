@@ -210,7 +210,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("calibrate", help="calibrate the rig from synchronised footage of a ChArUco board (calibration.toml)",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog="filming the board (the README's capture protocol):\n"
-                              "  1. lay it flat on the floor where several cameras see it (--floor-frame N);\n"
+                              "  1. lay it flat on the floor where several cameras see it, then slide it a\n"
+                              "     metre or two to two other places on the floor, a moment at each\n"
+                              "     (--floor-frame N1 N2 N3; the world origin is the first's corner);\n"
                               "  2. walk to each camera in turn and hold the board facing it, close enough\n"
                               "     that it spans about half of the image height, and sweep it over the\n"
                               "     whole image (centre, edges, corners), tilted 20-45 degrees each way;\n"
@@ -221,8 +223,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--board", metavar="BOARD_TOML", help="the board file (type, squares_x, squares_y, square_m, marker_m, dictionary)")
     p.add_argument("--out", metavar="PATH", help="calibration.toml to write (with --make-board: the board PNG)")
     p.add_argument("--report", metavar="DIR", help="report folder (default: <out>_report beside --out)")
-    p.add_argument("--floor-frame", type=int, metavar="N",
-                   help="world frame from frame N, where the board lies on the floor (Z up, metres)")
+    p.add_argument("--floor-frame", type=int, nargs="+", metavar="N",
+                   help="world frame from frame N, where the board lies on the floor (Z up, metres); "
+                        "several frames with the board at different places on the floor: Z is the normal "
+                        "of the plane through all of them (steadier), the origin the first one's corner")
     p.add_argument("--origin-corner", type=int, default=0, metavar="ID",
                    help="inner corner id at the world origin with --floor-frame (default 0)")
     p.add_argument("--world-from-camera", metavar="NAME", help="world frame = this camera's (default: the first camera)")

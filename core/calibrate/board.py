@@ -316,6 +316,30 @@ def floor_board_pose(board: Board, origin_corner: int = 0) -> tuple[np.ndarray, 
     return R, -R @ board.object_points[origin_corner]
 
 
+# where the protocol lays the board on the floor after the first time (metres from the
+# first place, the board turned by the angle in degrees): a metre or more apart, so that
+# the floor plane fitted through all of them is pinned over a span of 2 m
+FLOOR_PLACES = ((1.1, 0.2, 90.0), (-0.4, 1.0, 200.0), (-0.6, -1.0, 300.0))
+
+
+def floor_board_poses(board: Board, n: int, origin_corner: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` board -> world poses ``(R (n, 3, 3), t (n, 3))`` of the board lying on the floor
+    printed side up: the first :func:`floor_board_pose` (the world frame), the others slid
+    over the floor to :data:`FLOOR_PLACES` (up to 4 in all)."""
+    if not 1 <= n <= 1 + len(FLOOR_PLACES):
+        raise ValueError(f"1 to {1 + len(FLOOR_PLACES)} floor frames, not {n}")
+    R0, t0 = floor_board_pose(board, origin_corner)
+    c0 = R0 @ board.centre_m + t0
+    Rs, ts = [R0], [t0]
+    for dx, dy, deg in FLOOR_PLACES[:n - 1]:
+        a = math.radians(deg)
+        Rz = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        R = Rz @ R0
+        Rs.append(R)
+        ts.append(c0 + np.array([dx, dy, 0.0]) - R @ board.centre_m)
+    return np.array(Rs), np.array(ts)
+
+
 def waved_board_poses(board: Board, n_frames: int, *, seed: int = 0, centre=(0.0, 0.0, 1.1),
                       spread_m: float = 1.3, floor_first: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Board -> world poses ``(R (F, 3, 3), t (F, 3))`` of a board waved through a volume.
@@ -350,11 +374,13 @@ def waved_board_poses(board: Board, n_frames: int, *, seed: int = 0, centre=(0.0
 
 def protocol_board_poses(board: Board, rig: Rig, n_frames: int, *, seed: int = 0, near_fraction: float = 0.5,
                          fill=(0.4, 0.6), tilt_deg=(20.0, 45.0), heights_m=(0.25, 2.3),
-                         floor_first: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                         floor_first: bool = True, n_floor: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """Board -> world poses ``(R (F, 3, 3), t (F, 3))`` of the capture protocol the README
     asks for (``mocap calibrate``), as a person would film it:
 
-    1. frame 0 (``floor_first``): the board on the floor (:func:`floor_board_pose`);
+    1. frames 0 .. ``n_floor`` - 1 (``floor_first``): the board on the floor, first where
+       the world origin is to be (:func:`floor_board_pose`), then slid a metre or more
+       away, turned, ``n_floor`` places in all (:func:`floor_board_poses`);
     2. a **near pass for every camera in turn** (``near_fraction`` of the frames, shared
        equally, at least 9 a camera): the board held facing that camera, close enough that
        its long side spans ``fill`` (40-60 %) of the image height, its centre swept
@@ -370,11 +396,13 @@ def protocol_board_poses(board: Board, rig: Rig, n_frames: int, *, seed: int = 0
     rng = np.random.default_rng(seed)
     F, C = int(n_frames), len(rig)
     n_near = max(9, int(near_fraction * F) // max(C, 1))
-    start = 1 if floor_first else 0
+    start = n_floor if floor_first else 0
     if start + C * n_near >= F:
         raise ValueError(f"{F} frames are too few for a near pass of 9 views for each of {C} cameras")
     Rv, tv = waved_board_poses(board, F - C * n_near, seed=seed, floor_first=floor_first)
-    Rs, ts = [Rv[:start]], [tv[:start]]
+    Rs, ts = [Rv[:0]], [tv[:0]]
+    if start:
+        Rs[0], ts[0] = floor_board_poses(board, start)
     long_m = max(board.size_m)
     gx = max(3, int(round(math.sqrt(n_near * 4 / 3))))
     gy = max(3, int(math.ceil(n_near / gx)))

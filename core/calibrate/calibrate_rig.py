@@ -35,8 +35,12 @@ gives the Pose2Sim / anipose ``calibration.toml`` the rest of the pipeline reads
    its image (convex hull) gets a warning: its distortion is poorly determined.
 5. **World frame**: ``floor_frame=N`` (a frame in which the board lies on the floor,
    printed side up): origin at inner corner ``origin_corner``, X along the board's x,
-   Y = -board y, Z up, metres (the board's own scale).  Else ``world_from_camera=NAME``:
-   that camera's frame (OpenCV axes), the first camera by default.
+   Y = -board y, Z up, metres (the board's own scale).  ``floor_frame=[N1, N2, ...]``: the
+   board laid at several places on the floor; Z is the normal of the plane fitted through
+   all their adjusted corners (:func:`floor_plane`), the origin and X the first one's
+   projected into it (one board's tilt, seen at grazing angles, is its weakest figure).
+   Else ``world_from_camera=NAME``: that camera's frame (OpenCV axes), the first camera by
+   default.
 6. **Writing**: :func:`~.calibration.write_toml`, and a report folder: ``summary.json`` /
    ``summary.txt`` (reprojection error per camera: median, 95th percentile, RMS, in
    pixels; coverage, uncertainty, warnings), ``rig.png`` (the rig from above and from the
@@ -537,22 +541,58 @@ class CalibrationResult:
         return "\n".join(lines)
 
 
-def _world_transform(board: Board, names, cams_R, cams_t, fr_R, fr_t, frames, *, floor_frame,
-                     origin_corner, world_from_camera, floor_pose=None):
-    """(A, b, description): X_current = A @ X_world + b for the chosen world frame."""
-    if floor_frame is not None:
+def _floor_frames(floor_frame) -> list:
+    """``floor_frame`` (None, a frame, or several) -> a list of distinct frame numbers."""
+    if floor_frame is None:
+        return []
+    frames = [int(floor_frame)] if np.ndim(floor_frame) == 0 else [int(f) for f in floor_frame]
+    return list(dict.fromkeys(frames))
+
+
+def floor_plane(board: Board, floor_poses, origin_corner: int = 0):
+    """The world frame from board poses on the floor: ``(A, b)`` with X_current = A @ X_world + b.
+
+    ``floor_poses``: ``[(R board -> current (3, 3), t (3,)), ...]``, the first one naming
+    the origin (its inner corner ``origin_corner``) and the X axis (its board x).  One pose:
+    that board's plane (Z = -board z, up from a board lying printed side up).  Several: Z
+    is the normal of the plane fitted to all their corners (least squares, the boards at
+    different places on the floor give it a lever arm that one board's tilt does not have),
+    the origin and the X axis those of the first board projected into that plane.
+    """
+    R0, t0 = floor_poses[0]
+    origin = R0 @ board.object_points[origin_corner] + t0
+    up = -R0[:, 2]
+    if len(floor_poses) > 1:
+        pts = np.concatenate([board.object_points @ R.T + t for R, t in floor_poses])
+        centroid = pts.mean(axis=0)
+        n = np.linalg.svd(pts - centroid, full_matrices=False)[2][2]
+        up = n if n @ np.mean([-R[:, 2] for R, _ in floor_poses], axis=0) > 0 else -n
+        origin = origin - ((origin - centroid) @ up) * up
+    x = R0[:, 0] - (R0[:, 0] @ up) * up
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(up, x), up]), origin
+
+
+def _world_transform(board: Board, names, cams_R, cams_t, *, floor_frames, origin_corner,
+                     world_from_camera, floor_poses=None):
+    """(A, b, description): X_current = A @ X_world + b for the chosen world frame;
+    ``floor_poses``: {frame: (R, t) board -> current} of the ``floor_frames`` seen."""
+    if floor_frames:
         if not 0 <= origin_corner < board.n_corners:
             raise CalibrateError(f"origin corner {origin_corner} is not on the board (inner corners "
                                  f"0..{board.n_corners - 1})")
-        if floor_pose is None:
-            raise CalibrateError(f"frame {floor_frame}: no camera sees the board well enough to take "
+        missing = [f for f in floor_frames if f not in (floor_poses or {})]
+        if missing:
+            raise CalibrateError(f"frame {missing[0]}: no camera sees the board well enough to take "
                                  f"the floor from it; pick a frame in which the board lies on the floor "
                                  f"in view of one or more cameras")
-        Rf, tf = floor_pose
-        M = np.diag([1.0, -1.0, -1.0])
-        o = board.object_points[origin_corner]
-        return Rf @ M, Rf @ o + tf, (f"the board on the floor in frame {floor_frame}: origin at inner corner "
-                                     f"{origin_corner}, X along the board's x, Z up, metres")
+        A, b = floor_plane(board, [floor_poses[f] for f in floor_frames], origin_corner)
+        if len(floor_frames) == 1:
+            return A, b, (f"the board on the floor in frame {floor_frames[0]}: origin at inner corner "
+                          f"{origin_corner}, X along the board's x, Z up, metres")
+        listing = ", ".join(str(f) for f in floor_frames)
+        return A, b, (f"the floor plane through the board's corners in frames {listing}: origin at inner "
+                      f"corner {origin_corner} of frame {floor_frames[0]}, X along that board's x, Z up, metres")
     name = world_from_camera if world_from_camera is not None else names[0]
     if name not in names:
         raise CalibrateError(f"--world-from-camera: no camera named '{name}'; cameras: {', '.join(names)}")
@@ -561,7 +601,7 @@ def _world_transform(board: Board, names, cams_R, cams_t, fr_R, fr_t, frames, *,
                                                    f"OpenCV axes: x right, y down, z forward)")
 
 
-def calibrate(footage_dir, board: Board, out=None, *, report_dir=None, floor_frame: int | None = None,
+def calibrate(footage_dir, board: Board, out=None, *, report_dir=None, floor_frame=None,
               origin_corner: int = 0, world_from_camera: str | None = None, step: int = 1,
               refine_intrinsics: bool = True, k3: bool = False, tangential: bool = False,
               min_corners: int = 6, min_shared: int = 3, max_view_angle_deg: float = 75.0,
@@ -572,7 +612,8 @@ def calibrate(footage_dir, board: Board, out=None, *, report_dir=None, floor_fra
     """Calibrate the rig filmed in ``footage_dir`` from the ``board`` (stages in the module
     docstring); write ``out`` (calibration.toml) and ``report_dir`` when given.
 
-    ``floor_frame`` and ``world_from_camera`` choose the world frame (not both); ``step``
+    ``floor_frame`` (a frame or a list of frames with the board on the floor) and
+    ``world_from_camera`` choose the world frame (not both); ``step``
     uses every step-th frame; ``min_shared`` frames link two cameras; a camera whose
     detected corners cover less than ``min_coverage`` of its image gets a warning;
     ``principal_sd`` (a fraction of the image diagonal) holds each principal point near the
@@ -582,21 +623,23 @@ def calibrate(footage_dir, board: Board, out=None, *, report_dir=None, floor_fra
     t0 = time.perf_counter()
     say = log or (lambda s: None)
     tell = progress or (lambda f, m: None)
-    if floor_frame is not None and world_from_camera is not None:
+    floors = _floor_frames(floor_frame)
+    if floors and world_from_camera is not None:
         raise CalibrateError("choose one world frame: --floor-frame or --world-from-camera, not both")
     footage = open_footage(footage_dir)
-    if floor_frame is not None and not 0 <= floor_frame < footage.frame_count:
-        raise CalibrateError(f"--floor-frame {floor_frame} is outside the footage (frames 0.."
-                             f"{footage.frame_count - 1})")
-    if floor_frame is not None and floor_frame % max(1, step):
-        raise CalibrateError(f"--floor-frame {floor_frame} is skipped by --step {step}; pick a multiple of the step")
+    for f in floors:
+        if not 0 <= f < footage.frame_count:
+            raise CalibrateError(f"--floor-frame {f} is outside the footage (frames 0.."
+                                 f"{footage.frame_count - 1})")
+        if f % max(1, step):
+            raise CalibrateError(f"--floor-frame {f} is skipped by --step {step}; pick a multiple of the step")
     say(f"detecting the board ({board.describe()}) in {footage.frame_count} frames of {len(footage.names)} cameras")
     tell(0.0, "detecting the board")
     det = detect_footage(footage, board, step=step, min_corners=min_corners, workers=workers,
                          progress=lambda i, n: tell(0.85 * i / max(n, 1), f"detecting the board: {i}/{n} images"))
     _check_detections(det, footage, board, str(footage.path))
     tell(0.85, "lenses and bundle adjustment")
-    result = solve_calibration(det, board, floor_frame=floor_frame, origin_corner=origin_corner,
+    result = solve_calibration(det, board, floor_frame=floors or None, origin_corner=origin_corner,
                                world_from_camera=world_from_camera, refine_intrinsics=refine_intrinsics,
                                k3=k3, tangential=tangential, min_shared=min_shared,
                                max_view_angle_deg=max_view_angle_deg, max_intrinsic_views=max_intrinsic_views,
@@ -669,7 +712,7 @@ def _rig_centre_sd_mm(cams, cov_full, pc: int) -> np.ndarray:
     return 1000 * np.sqrt(np.array([np.trace(Sa[3 * k:3 * k + 3, 3 * k:3 * k + 3]) for k in range(C)]))
 
 
-def solve_calibration(det: Detections, board: Board, *, floor_frame: int | None = None, origin_corner: int = 0,
+def solve_calibration(det: Detections, board: Board, *, floor_frame=None, origin_corner: int = 0,
                       world_from_camera: str | None = None, refine_intrinsics: bool = True, k3: bool = False,
                       tangential: bool = False, min_shared: int = 3, max_view_angle_deg: float = 75.0,
                       max_intrinsic_views: int = 20, min_coverage: float = MIN_COVERAGE,
@@ -782,22 +825,22 @@ def solve_calibration(det: Detections, board: Board, *, floor_frame: int | None 
     # -- world frame
     Rc, tc = rodrigues_batch(cams_x[:, :3]), cams_x[:, 3:].copy()
     Rf, tf = rodrigues_batch(frames_x[:, :3]), frames_x[:, 3:].copy()
-    floor_pose = None
-    if floor_frame is not None:
-        if floor_frame in fpos:
-            floor_pose = (Rf[fpos[floor_frame]], tf[fpos[floor_frame]])
+    floor_poses = {}
+    for ff in _floor_frames(floor_frame):
+        if ff in fpos:
+            floor_poses[ff] = (Rf[fpos[ff]], tf[fpos[ff]])
         else:  # seen only edge-on: the best camera's PnP, whatever the angle
-            seen = [k for k in range(C) if floor_frame in views_all[k]]
+            seen = [k for k in range(C) if ff in views_all[k]]
             if seen:
-                k = max(seen, key=lambda k: len(views_all[k][floor_frame][0]))
+                k = max(seen, key=lambda k: len(views_all[k][ff][0]))
                 Kk = np.array([[intr[k, 0], 0, intr[k, 2]], [0, intr[k, 1], intr[k, 3]], [0, 0, 1]])
-                p = _board_poses(board, {floor_frame: views_all[k][floor_frame]}, Kk, intr[k, 4:], 89.9)
+                p = _board_poses(board, {ff: views_all[k][ff]}, Kk, intr[k, 4:], 89.9)
                 if p:
-                    R_cb, t_cb, _ = p[floor_frame]
-                    floor_pose = (Rc[k].T @ R_cb, Rc[k].T @ (t_cb - tc[k]))
-    A, bvec, world = _world_transform(board, names, Rc, tc, Rf, tf, frames, floor_frame=floor_frame,
+                    R_cb, t_cb, _ = p[ff]
+                    floor_poses[ff] = (Rc[k].T @ R_cb, Rc[k].T @ (t_cb - tc[k]))
+    A, bvec, world = _world_transform(board, names, Rc, tc, floor_frames=_floor_frames(floor_frame),
                                       origin_corner=origin_corner, world_from_camera=world_from_camera,
-                                      floor_pose=floor_pose)
+                                      floor_poses=floor_poses)
     cameras = []
     for k, name in enumerate(names):
         K = np.array([[intr[k, 0], 0.0, intr[k, 2]], [0.0, intr[k, 1], intr[k, 3]], [0.0, 0.0, 1.0]])

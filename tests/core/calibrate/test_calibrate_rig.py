@@ -13,8 +13,8 @@ import pytest
 
 from mocap.cli import main
 from mocap.core.calibrate import calibrate_rig
-from mocap.core.calibrate.board import (Board, BoardRenderer, board_image, make_board_footage, protocol_board_poses,
-                                        read_board, save_board,
+from mocap.core.calibrate.board import (Board, BoardRenderer, board_image, floor_board_poses, make_board_footage,
+                                        protocol_board_poses, read_board, save_board,
                                         waved_board_poses, write_board)
 from mocap.core.calibrate.calibrate_rig import (CHARUCO_OFFSET_PX, Detections, _Detector, _link_cameras, _Problem,
                                                 bundle_adjust, calibrate, open_footage, rodrigues_batch,
@@ -279,7 +279,7 @@ def test_the_documented_protocol_covers_every_camera_and_calibrates_it():
     no rendering)."""
     rig = ring_rig(8)
     poses = protocol_board_poses(BOARD, rig, 300, seed=5)
-    Xc = np.einsum("fij,nj->fni", poses[0], BOARD.object_points)[1:, :, 2] + poses[1][1:, None, 2]
+    Xc = np.einsum("fij,nj->fni", poses[0], BOARD.object_points)[3:, :, 2] + poses[1][3:, None, 2]  # 0-2: floor
     assert Xc.mean(1).min() > 0.2 and Xc.mean(1).max() < 2.35  # heights a person can hold it at
     proto = _projected_detections(rig, 300, 0.0, seed=5, poses=poses)
     waved = _projected_detections(rig, 300, 0.0, seed=5)
@@ -296,6 +296,42 @@ def test_the_documented_protocol_covers_every_camera_and_calibrates_it():
             assert not res.warnings
             assert max(abs(c.K[0, 0] / g.K[0, 0] - 1) for c, g in zip(res.rig, rig4)) < 0.003  # 0.13 %
     assert errs["protocol"] < 0.005 and errs["protocol"] < 0.5 * errs["waved"], errs  # 3.6 vs 12.9 mm
+
+
+def test_the_protocols_floor_frames_lie_flat_a_metre_or_more_apart():
+    Rs, ts = floor_board_poses(BOARD, 3)
+    corners = np.einsum("fij,nj->fni", Rs, BOARD.object_points) + ts[:, None]
+    assert np.abs(corners[..., 2]).max() < 1e-12 and np.allclose(Rs[:, :, 2], [0, 0, -1])  # printed side up
+    assert np.allclose(corners[0, 0], 0) and np.allclose(Rs[0][:, 0], [1, 0, 0])  # frame 0 is the world frame
+    centres = corners.mean(axis=1)
+    assert min(np.linalg.norm(centres[a] - centres[b]) for a, b in ((0, 1), (0, 2), (1, 2))) > 1.0
+    Rp, tp = protocol_board_poses(BOARD, ring_rig(8), 300, seed=5)
+    assert np.allclose(Rp[:3], Rs) and np.allclose(tp[:3], ts)
+
+
+def test_world_frame_from_several_floor_frames():
+    """The floor plane fitted through the corners of the protocol's three floor frames holds
+    the world's up axis far better than the one board's own tilt, seen at grazing angles:
+    8-camera ring at 648x484, exact corners + 1 px noise (projections only), two noise
+    draws: the worst camera centre in the world frame 28 mm from one floor frame, 13 mm from
+    three (the rig's own error is most of that), the tilt of the world's Z 0.36 -> 0.10 deg."""
+    rig = ring_rig(8)
+    poses = protocol_board_poses(BOARD, rig, 300, seed=5)
+    err = {1: [], 3: []}
+    tilt = {1: [], 3: []}
+    for seed in (0, 1):
+        det = _projected_detections(rig, 300, 1.0, seed=seed, poses=poses)
+        for n in (1, 3):
+            res = solve_calibration(det, BOARD, floor_frame=list(range(n)))
+            assert ("frames 0, 1, 2" in res.world) == (n == 3)
+            err[n].append(np.linalg.norm(res.rig.centers - rig.centers, axis=1).max())
+            # the world's up axis as the calibration has it, in the true world (cameras' view)
+            R_tw = np.mean([g.R.T @ c.R for c, g in zip(res.rig, rig)], axis=0)  # ~ calibrated world -> true
+            U, _, Vt = np.linalg.svd(R_tw)
+            tilt[n].append(np.degrees(np.arccos(np.clip((U @ Vt)[2, 2], -1, 1))))
+    one, three = np.mean(err[1]), np.mean(err[3])
+    assert three < 0.5 * one, (err, tilt)
+    assert np.mean(tilt[3]) < 0.5 * np.mean(tilt[1]), tilt
 
 
 def test_the_robust_loss_keeps_the_precision_of_least_squares(monkeypatch):
