@@ -287,8 +287,9 @@ def _camera_covariance(prob, jacobians, w, active, p_w, C, F, pc, nf, by_cam, by
     A = np.zeros((C * pc, C * pc))
     for c in range(C):
         A[c * pc:(c + 1) * pc, c * pc:(c + 1) * pc] = U[c]
-    Vd = V + 1e-12 * np.eye(6)
-    Vinv = np.linalg.solve(Vd, np.broadcast_to(np.eye(6), Vd.shape))
+    # pseudo-inverse: a frame left with a corner or two after the outlier rejection has a
+    # singular block (its pose is then not determined; it adds nothing to the cameras)
+    Vinv = np.linalg.pinv(V, hermitian=True)
     S = A - np.einsum("fai,fij,fbj->ab", Wf, Vinv, Wf)
     cov = np.zeros_like(S)
     cov[np.ix_(active, active)] = np.linalg.pinv(S[np.ix_(active, active)])

@@ -376,19 +376,38 @@ def _angle_deg(Ra, Rb) -> float:
 def calibrate_intrinsics(board: Board, views: dict, size, *, k3: bool = False, tangential: bool = True,
                          max_views: int = 50) -> tuple[np.ndarray, np.ndarray, float, list]:
     """``cv2.calibrateCamera`` on up to ``max_views`` of ``views`` ({frame: (ids, uv)}),
-    spread evenly over the take.  Returns ``(K (3, 3), dist (4 or 5,), rms px, frames used)``."""
+    spread evenly over the take.  Returns ``(K (3, 3), dist (4 or 5,), rms px, frames used)``.
+
+    Views showing at least half of the board's corners are preferred where there are 10 or
+    more of them (a view of six corners in a row or two pins little and, with noisy corners,
+    can throw Zhang's closed-form start far off).  Two stages: the focal lengths alone (the
+    principal point at the image centre, no distortion), then everything from there; the
+    first stage's lens is kept where the second lands far from it (more than 10 % in focal
+    length or a worse RMS): with 1 px of corner noise on 1920x1080 footage the single-stage
+    fit gave one camera in two of five noise draws f = 150-270 px (true 1806) at an RMS of
+    7-10 px, from which the bundle adjustment did not recover.
+    """
     import cv2
 
     frames = sorted(f for f, (ids, _) in views.items() if len(ids) >= 6)
     if len(frames) < 3:
         raise CalibrateError(f"only {len(frames)} frames show the board well enough for the lens "
                              f"calibration (3 or more needed, better 20+ at varied angles)")
+    full = [f for f in frames if len(views[f][0]) >= max(6, board.n_corners // 2)]
+    if len(full) >= 10:
+        frames = full
     pick = [frames[int(i)] for i in np.unique(np.linspace(0, len(frames) - 1, min(max_views, len(frames))).round())]
     obj = [board.object_points[views[f][0]].astype(np.float32) for f in pick]
     img = [views[f][1].astype(np.float32) for f in pick]
-    flags = (0 if k3 else cv2.CALIB_FIX_K3) | (0 if tangential else cv2.CALIB_ZERO_TANGENT_DIST)
-    rms, K, dist, _, _ = cv2.calibrateCamera(obj, img, tuple(size), None, None, flags=flags)
-    dist = dist.ravel()[: 5 if k3 else 4]
+    lens_only = (cv2.CALIB_FIX_PRINCIPAL_POINT | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K1
+                 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3)
+    rms1, K1, d1, _, _ = cv2.calibrateCamera(obj, img, tuple(size), None, None, flags=lens_only)
+    flags = (cv2.CALIB_USE_INTRINSIC_GUESS | (0 if k3 else cv2.CALIB_FIX_K3)
+             | (0 if tangential else cv2.CALIB_ZERO_TANGENT_DIST))
+    rms, K, dist, _, _ = cv2.calibrateCamera(obj, img, tuple(size), K1.copy(), np.zeros(5), flags=flags)
+    if not (np.isfinite(rms) and rms <= rms1 and abs(K[0, 0] / K1[0, 0] - 1) < 0.1):
+        rms, K, dist = rms1, K1, np.zeros(5)
+    dist = np.asarray(dist, np.float64).ravel()[: 5 if k3 else 4]
     return K, dist, float(rms), pick
 
 
