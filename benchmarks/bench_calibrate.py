@@ -4,11 +4,13 @@ A 5x7 ChArUco board (140 mm squares, DICT_4X4_50) filmed by the 8-camera ring of
 sample take (``core.model.synthetic.ring_rig``: 3.6 m radius, heights 1.3 / 2.5 m, 56 degrees,
 a little radial distortion, principal points at the image centres), rendered by
 ``core.calibrate.board`` (homography + lens distortion in one remap, blur 0.7 px, sensor
-noise sigma 2 grey levels), frame 0 the board on the floor (the world frame).  The footage
-is written as PNG and read back by ``calibrate`` as a user's would be.  Two board paths:
+noise sigma 2 grey levels).  The footage is written as PNG and read back by ``calibrate``
+as a user's would be.  Two board paths:
 
 * the **capture protocol** the README and ``mocap calibrate --help`` ask for
-  (``protocol_board_poses``): the floor frame; a near pass for every camera in turn (half
+  (``protocol_board_poses``): frames 0-2 the board on the floor at three places a metre or
+  more apart (the world frame: the plane through them, the origin at frame 0's corner
+  0); a near pass for every camera in turn (half
   the take, 9+ views each: the board facing it, its long side spanning 40-60 % of the image
   height -- 2.0-3.1 m away at 648x484 --, its centre swept row by row over 15-85 % of the
   image, tilted 20-45 degrees about both axes, rolled +-30 degrees, at 0.25-2.3 m height);
@@ -16,23 +18,29 @@ is written as PNG and read back by ``calibrate`` as a user's would be.  Two boar
   image.  Figures without a path suffix.
 * the board only **waved** through the middle of the volume (``waved_board_poses``: centre
   within about 1.3 m, heights 0.5-1.7 m, turning twice round): small boards near the image
-  centres, 8-39 % coverage (three cameras warned about at 648x484).  The harder ``_sparse``
-  figures.
+  centres, 8-39 % coverage (three cameras warned about at 648x484); frame 0 on the floor,
+  the world frame from it alone.  The harder ``_sparse`` figures.
 
 Sizes: 648x484 with 300 frames, ``_1080p``: 1920x1080 with 160 frames (protocol, 20 near
-views a camera) / 100 frames (sparse).  Figures:
+views a camera) / 100 frames (sparse), ``_long``: the protocol at 648x484 with 1200 frames
+(75 near views a camera; 40 s at 30 fps), without aniposelib and the principal-point prior
+beside (time).  Figures:
 
 * ``calib_reproj_rms_px``, ``calib_reproj_median_px``: corner reprojection after the
   bundle adjustment (inliers).
 * ``calib_centre_error_mm``, ``calib_rotation_error_deg``: worst camera, after a rigid
   alignment of the calibrated rig onto the truth (the rig's own geometry);
-  ``..._world_...``: worst camera in the world frame taken from the floor frame, as users
-  get it (adds the error of that one board pose, seen at grazing angles).
+  ``..._world_...``: worst camera in the world frame taken from the floor frames, as users
+  get it (adds the error of the floor plane); ``calib_one_floor_frame_..._world_...``: the
+  same footage with the world frame from frame 0 alone (one board seen at grazing angles).
 * ``calib_focal_error_frac``: worst |fx / fx_true - 1|; ``calib_principal_error_px``.
-* ``calib_centre_sd_mm``, ``calib_focal_sd_frac``: the worst camera's one-sigma
+* ``calib_centre_sd_rig_mm``, ``calib_focal_sd_frac``: the worst camera's one-sigma
   uncertainty that the calibration itself reports (the adjustment's covariance at the
-  measured corner noise; centres relative to the gauge camera): the errors should be of
-  this size, and no unbiased method can do much better on the same corners.
+  measured corner noise; centres of the rig as a whole, its rigid motion projected out as
+  in the aligned score, RMS over the axes): the errors should be of this size (the worst
+  of 8 cameras typically about 1.4 times it), and no unbiased method can do much better on
+  the same corners; ``calib_centre_sd_mm``: relative to the gauge camera (not comparable
+  with the aligned errors).
 * ``calib_coverage_min``: the smallest fraction of a camera's image covered by corners,
   ``calib_coverage_warnings``: cameras the calibration warns about.
 * ``calib_seconds_8x300``: the whole ``calibrate`` call at 648x484 (reading, detection,
@@ -58,45 +66,58 @@ views a camera) / 100 frames (sparse).  Figures:
 
 ``--quick``: fewer frames, no aniposelib, no tracking.  Reports under ``out/calibrate/``.
 
-Measured (one run, load average 8.8 on the 2 shared cores; worst camera; aniposelib on the
-same corners in brackets):
+Measured (one run, load average 5.7 on the 2 shared cores, other jobs running; worst camera;
+aniposelib on the same corners in brackets; the 1080p protocol rows re-run after the lens
+start-value fix, the others from the run before it: six noise draws of 648 protocol + 1 px
+gave the same figures with and without it, the sparse and long rows were not re-run):
 
-=================  ==========  ==========  =========  ======  =======================
-footage            centre mm   rot. deg    focal %    RMS px  aniposelib mm / deg / %
-=================  ==========  ==========  =========  ======  =======================
-648 protocol       1.55        0.050       0.10       0.24    2.6 / 0.044 / 0.14
-  + 1 px noise     13.0        0.391       0.40       1.37    32.0 / 0.230 / 1.57
-648 sparse         9.2         0.269       0.20       0.24    139.8 / 0.359 / 3.61
-  + 1 px noise     81.9        1.096       2.64       1.37    335.2 / 1.105 / 9.43
-1080p protocol     0.42        0.008       0.01       0.17    2.1 / 0.008 / 0.07
-  + 1 px noise     3.6         0.077       0.18       1.38    6.3 / 0.024 / 0.16
-1080p sparse       1.07        0.028       0.03       0.18    5.6 / 0.010 / 0.15
-  + 1 px noise     8.1         0.376       0.28       1.40    16.2 / 0.058 / 0.26
-=================  ==========  ==========  =========  ======  =======================
+=================  ==========  ==========  =========  ======  =========  ======================
+footage            centre mm   rot. deg    focal %    RMS px  +-rig mm   aniposelib mm / deg / %
+=================  ==========  ==========  =========  ======  =========  ======================
+648 protocol       1.39        0.059       0.06       0.24    1.40       6.0 / 0.047 / 0.28
+  + 1 px noise     11.4        0.359       0.70       1.37    7.96       21.6 / 0.319 / 0.57
+648 sparse         9.2         0.269       0.20       0.24    16.8       138.1 / 0.356 / 3.57
+  + 1 px noise     87.8        1.422       2.78       1.36    97.1       300.5 / 1.096 / 8.41
+1080p protocol     0.31        0.009       0.01       0.17    0.33       3.3 / 0.008 / 0.08
+  + 1 px noise     4.5         0.074       0.18       1.39    2.70       7.6 / 0.024 / 0.15
+1080p sparse       1.07        0.028       0.03       0.18    1.11       2.4 / 0.011 / 0.06
+  + 1 px noise     7.8         0.358       0.25       1.40    8.48       14.4 / 0.057 / 0.27
+648 long (1200)    1.39        0.010       0.03       0.24    0.69       --
+  + 1 px noise     2.8         0.127       0.09       1.38    3.90       --
+=================  ==========  ==========  =========  ======  =========  ======================
 
+One noise draw scatters: the same footage with six draws of 1 px noise (repeats outside
+the benchmark) gave 648 protocol worst centre 12.8 mm (9.4-17.3),
+rotation 0.27 deg (0.16-0.37), focal 0.46 % (0.37-0.70); 1080p protocol (five draws) 4.6 mm
+(3.3-5.5), 0.093 deg (0.074-0.149), 0.16 % (0.10-0.21).  What the footage holds, by the
+adjustment's own standard deviation of the worst camera's centre (``+-rig``, the rig's
+rigid motion projected out; the worst of 8 cameras' errors is typically about 1.4 times
+it): 648 protocol + 1 px +-8.0 mm, so about 11 mm worst-camera errors are what 300 frames
+hold; the figure falls as the square root of the board poses: 1200 frames (``_long``)
++-3.9 mm (about 5.5 mm expected for the worst camera; 2.8 mm in its one draw), and a worst
+camera within 5 mm on average takes about 1500 (50 s at 30 fps).  The centre errors are the focal lengths' (+-0.30 % at 300
+frames: a camera's focal length and its distance to the board trade off, 0.1 % of focal
+length is 3.6 mm of distance on this ring); with the principal points and distortion held
+at the truth the focal length is still +-0.23 %, and only with the whole lens at the truth
+do the centres fall to 4 mm.  The views the detector misses are the small far boards
+(squares under about 13 px at 648x484, 4x4 markers of 7-10 px that OpenCV cannot decode:
+relaxed detector parameters or a 2x upscale find 12 of 141): on projected corners they
+would take the 300-frame figure from 9.1 to 5.6 mm (+-0.21 -> 0.14 % focal), because they
+are the far end of the depth range that separates focal length from distance.  The rotations
+missed are the principal points' (3.5 px at 648 + 1 px, 1 px = 0.094 deg at f = 609 px).
 With 1 px of corner noise the reprojection RMS cannot fall below the noise (sqrt(2) px per
-corner), so the 0.5 px target applies to the rendered corners only.  Where a target is
-missed the footage lacks the information, by the adjustment's own standard deviations of the
-worst camera's centre (relative to the gauge camera): 648 protocol + 1 px +-28.6 mm (the
-error 13.0 mm, 2.6x the 5 mm target; the error falls as 1 / sqrt(frames), so 5 mm would take
-about 7x the frames, extrapolated, not measured), 648 sparse +-22 mm (9.2 mm) and +-146 mm with noise, 1080p sparse + 1 px
-+-19.8 mm (8.1 mm).  The rotations missed (0.39 deg at 648 + 1 px, 0.27 / 1.10 deg sparse,
-0.38 deg 1080p sparse + 1 px) are the principal points' errors (4.6, 3.1 / 16.8, 11.8 px; at
-f = 609 / 1805 px one pixel is 0.094 / 0.032 deg).  aniposelib's better rotations with noise
-(0.230, 0.024, 0.058 deg) come from its holding every principal point at the image centre,
-exactly where these synthetic cameras have it; ``--principal-prior 0.01`` does so softly and
-changes little where the footage holds the principal point (648 protocol 0.050 -> 0.047 deg,
-1080p unchanged) but halves the sparse footage's rotation errors (0.269 -> 0.140 deg, 1.096 ->
-0.398 deg with noise) at some cost in centres (9.2 -> 11.1 mm, 81.9 -> 87.0 mm).  It stays off
-by default: on exact corners of the same ring with principal points 2-14 px off centre (a
-real lens's), a tight prior (0.002) made the protocol's centres 2.1 -> 5.0 mm and rotations
-0.029 -> 0.236 deg worse, 0.01 changed nothing (0.029 -> 0.030 deg) and helped the waved board
-a little (0.134 -> 0.102 deg).  World frame (from the one floor frame, seen at grazing angles):
-648 protocol 14.9 mm, sparse 17.7 mm, 1080p 1.2 / 1.4 mm.  Walk tracked with the recovered
-calibration (648, floor-frame world): MPJPE 6.52 vs 5.12 mm (delta 1.41 mm; sparse 1.54 mm).
-``calib_seconds_8x300`` 24.4 s (protocol), 37.9 s (sparse, the machine busier).  Before the
-corner refinement (OpenCV's ChArUco corners less 0.5 px, 0.10 px off on small squares) the
-sparse figures were 15.4 mm / 0.75 deg at 648 and 0.81 mm / 0.024 deg at 1080p (one run).
+corner), so the 0.5 px target applies to the rendered corners only.  World frame (the floor
+plane through the three floor frames, ``calib_one_floor_frame_*`` from frame 0 alone):
+648 protocol 10.5 mm (14.2), 1080p 0.4 mm (1.1); with 1 px noise 648 102 mm (96: the floor boards
+are found by one or two cameras each at 648x484, 6-16 corners, at grazing angles; six draws
+108 mm against 103 from one frame), 1080p 4.6 mm (5.7), five draws 5.5 mm against 7.6 (0.094
+against 0.134 deg).  Walk tracked with the recovered calibration (648, floor-plane world):
+MPJPE 5.25 vs 5.12 mm (delta 0.13 mm; before, one floor frame: 1.41 mm).
+``calib_seconds_8x300`` 16.4 s (protocol), 44.3 s (sparse); 1080p 93 s; ``_long`` 302 s (8 x 1200 frames,
+other jobs running).  Before this session's changes (same machine, load 5.9, the footage
+with one floor frame): 648 protocol 1.55 mm / 0.050 deg / 0.10 %, + 1 px 13.0 mm / 0.391 deg /
+0.40 % (aniposelib 25.0 / 0.211 / 1.30), 1080p protocol + 1 px 3.64 mm / 0.077 deg / 0.18 %
+(6.2 / 0.022 / 0.17), world 14.9 / 89.1 mm (648, + 1 px), 27.0 s for 8 x 300.
 """
 from __future__ import annotations
 
@@ -157,6 +178,7 @@ def figures_of(res, truth) -> dict:
     cams = res.per_camera.values()
     out.update({"reproj_rms_px": res.rms_px, "reproj_median_px": res.median_px,
                 "centre_sd_mm": max(s["centre_sd_mm"] for s in cams),
+                "centre_sd_rig_mm": max(s["centre_sd_rig_mm"] for s in cams),
                 "focal_sd_frac": max(s["focal_sd_frac"] for s in cams),
                 "coverage_min": min(s["coverage"] for s in cams),
                 "coverage_warnings": len(res.warnings)})
@@ -265,8 +287,10 @@ def track_delta(calibrated: Rig, tmp: Path, frames: int = 30) -> dict:
 # (suffix, image size, frames, board path): the capture protocol the README asks for, and the
 # board only waved through the middle of the volume (the harder "_sparse" figures)
 FOOTAGES = (("", (648, 484), 300, "protocol"), ("_sparse", (648, 484), 300, "waved"),
-            ("_1080p", (1920, 1080), 160, "protocol"), ("_1080p_sparse", (1920, 1080), 100, "waved"))
-QUICK_FRAMES = {"": 100, "_sparse": 80, "_1080p": 80, "_1080p_sparse": 30}
+            ("_1080p", (1920, 1080), 160, "protocol"), ("_1080p_sparse", (1920, 1080), 100, "waved"),
+            ("_long", (648, 484), 1200, "protocol"))
+QUICK_FRAMES = {"": 100, "_sparse": 80, "_1080p": 80, "_1080p_sparse": 30, "_long": 200}
+N_FLOOR = 3  # the protocol's floor frames (0, 1, 2: the board laid at three places); the waved board's: 1
 PRINCIPAL_SD = 0.01  # the --principal-prior measured beside the default (free principal points)
 
 
@@ -281,8 +305,9 @@ def one(size, n_frames, path, tmp: Path, suffix: str, py, report=None) -> tuple[
     rig = ring_rig(8, size=size)
     d = tmp / f"board{suffix or '_648'}"
     make_board_footage(d, board, rig, n_frames, seed=5, poses=footage_poses(board, rig, n_frames, path))
+    floors = list(range(N_FLOOR)) if path == "protocol" else [0]
     t0 = time.perf_counter()
-    res = calibrate(d, board, d / "calibration.toml", floor_frame=0)
+    res = calibrate(d, board, d / "calibration.toml", floor_frame=floors)
     seconds = time.perf_counter() - t0
     print(f"-- {size[0]}x{size[1]}, {n_frames} frames, board path '{path}'", flush=True)
     print(res.summary(), flush=True)
@@ -296,21 +321,27 @@ def one(size, n_frames, path, tmp: Path, suffix: str, py, report=None) -> tuple[
     if size == (648, 484) and n_frames == 300:
         out[f"calib_seconds_8x300{suffix}"] = seconds
     det_noisy = with_noise(res.detections, 1.0)
-    noisy = solve_calibration(det_noisy, board, floor_frame=0)
+    noisy = solve_calibration(det_noisy, board, floor_frame=floors)
     for k, v in figures_of(noisy, rig).items():
         out[f"calib_{k}_noise1px{suffix}"] = v
+    if len(floors) > 1:  # the world frame from the first floor frame alone, beside
+        for det, tag in ((res.detections, ""), (det_noisy, "_noise1px")):
+            one_floor = score(solve_calibration(det, board, floor_frame=0).rig, rig)
+            for k in ("centre_error_world_mm", "rotation_error_world_deg"):
+                out[f"calib_one_floor_frame_{k}{tag}{suffix}"] = one_floor[k]
     print(f"   with 1 px corner noise: worst centre {out[f'calib_centre_error_mm_noise1px{suffix}']:.1f} mm "
-          f"(its own +-{out[f'calib_centre_sd_mm_noise1px{suffix}']:.1f} mm), rotation "
+          f"(its own +-{out[f'calib_centre_sd_rig_mm_noise1px{suffix}']:.1f} mm), rotation "
           f"{out[f'calib_rotation_error_deg_noise1px{suffix}']:.3f} deg, focal "
           f"{100 * out[f'calib_focal_error_frac_noise1px{suffix}']:.2f} %", flush=True)
-    for det, tag in ((res.detections, ""), (det_noisy, "_noise1px")):  # the principal-point prior beside
-        pp = score(solve_calibration(det, board, floor_frame=0, principal_sd=PRINCIPAL_SD).rig, rig)
+    extras = suffix != "_long"  # the long take: no principal-point prior or aniposelib beside (time)
+    for det, tag in ((res.detections, ""), (det_noisy, "_noise1px")) if extras else ():  # the pp prior beside
+        pp = score(solve_calibration(det, board, floor_frame=floors, principal_sd=PRINCIPAL_SD).rig, rig)
         for k in ("centre_error_mm", "rotation_error_deg", "focal_error_frac", "principal_error_px"):
             out[f"calib_pp_prior_{k}{tag}{suffix}"] = pp[k]
         print(f"   --principal-prior {PRINCIPAL_SD}{' + 1 px noise' if tag else ''}: worst centre "
               f"{pp['centre_error_mm']:.1f} mm, rotation {pp['rotation_error_deg']:.3f} deg, principal point "
               f"{pp['principal_error_px']:.2f} px", flush=True)
-    for det, tag in ((res.detections, ""), (det_noisy, "_noise1px")) if py is not None else ():
+    for det, tag in ((res.detections, ""), (det_noisy, "_noise1px")) if py is not None and extras else ():
         try:
             arig, secs = aniposelib_rig(py, det, board, tmp)
         except (RuntimeError, OSError, ValueError, KeyError) as exc:
