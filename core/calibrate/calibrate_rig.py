@@ -35,8 +35,12 @@ gives the Pose2Sim / anipose ``calibration.toml`` the rest of the pipeline reads
    its image (convex hull) gets a warning: its distortion is poorly determined.
 5. **World frame**: ``floor_frame=N`` (a frame in which the board lies on the floor,
    printed side up): origin at inner corner ``origin_corner``, X along the board's x,
-   Y = -board y, Z up, metres (the board's own scale).  Else ``world_from_camera=NAME``:
-   that camera's frame (OpenCV axes), the first camera by default.
+   Y = -board y, Z up, metres (the board's own scale).  ``floor_frame=[N1, N2, ...]``: the
+   board laid at several places on the floor; Z is the normal of the plane fitted through
+   all their adjusted corners (:func:`floor_plane`), the origin and X the first one's
+   projected into it (one board's tilt, seen at grazing angles, is its weakest figure).
+   Else ``world_from_camera=NAME``: that camera's frame (OpenCV axes), the first camera by
+   default.
 6. **Writing**: :func:`~.calibration.write_toml`, and a report folder: ``summary.json`` /
    ``summary.txt`` (reprojection error per camera: median, 95th percentile, RMS, in
    pixels; coverage, uncertainty, warnings), ``rig.png`` (the rig from above and from the
@@ -70,6 +74,13 @@ __all__ = ["calibrate", "solve_calibration", "coverage", "open_footage", "detect
 MIN_COVERAGE = 0.25  # below this fraction of the image covered by corners, warn (distortion poorly determined)
 CHARUCO_OFFSET_PX = 0.5  # OpenCV's ChArUco corners minus the pixel-centre convention (the start of our refinement)
 MARGIN_PX = 1.0  # refinement window: this far inside the chessboard X (gradient stencil, blur)
+# the robust loss's scale: this many times the first pass's median corner residual, within
+# this range (pixels).  Below the corners' own noise the loss weighs good corners down too
+# (soft_l1 gives a corner at the median a weight of 1 / sqrt(1 + 1 / 4) = 0.89 at 2 medians,
+# 0.65 at the former cap of 1 px with 1 px of corner noise); the outliers are dropped by the
+# rounds of rejection.  3 medians weighed the rendered corners' tail (oblique views) too much:
+# 648x484 protocol footage 1.55 -> 1.94 mm.
+LOSS_SCALE_MEDIANS, LOSS_SCALE_RANGE_PX = 2.0, (0.25, 3.0)
 
 
 # ---------------------------------------------------------------------- footage
@@ -365,19 +376,38 @@ def _angle_deg(Ra, Rb) -> float:
 def calibrate_intrinsics(board: Board, views: dict, size, *, k3: bool = False, tangential: bool = True,
                          max_views: int = 50) -> tuple[np.ndarray, np.ndarray, float, list]:
     """``cv2.calibrateCamera`` on up to ``max_views`` of ``views`` ({frame: (ids, uv)}),
-    spread evenly over the take.  Returns ``(K (3, 3), dist (4 or 5,), rms px, frames used)``."""
+    spread evenly over the take.  Returns ``(K (3, 3), dist (4 or 5,), rms px, frames used)``.
+
+    Views showing at least half of the board's corners are preferred where there are 10 or
+    more of them (a view of six corners in a row or two pins little and, with noisy corners,
+    can throw Zhang's closed-form start far off).  Two stages: the focal lengths alone (the
+    principal point at the image centre, no distortion), then everything from there; the
+    first stage's lens is kept where the second lands far from it (more than 10 % in focal
+    length or a worse RMS): with 1 px of corner noise on 1920x1080 footage the single-stage
+    fit gave one camera in two of five noise draws f = 150-270 px (true 1806) at an RMS of
+    7-10 px, from which the bundle adjustment did not recover.
+    """
     import cv2
 
     frames = sorted(f for f, (ids, _) in views.items() if len(ids) >= 6)
     if len(frames) < 3:
         raise CalibrateError(f"only {len(frames)} frames show the board well enough for the lens "
                              f"calibration (3 or more needed, better 20+ at varied angles)")
+    full = [f for f in frames if len(views[f][0]) >= max(6, board.n_corners // 2)]
+    if len(full) >= 10:
+        frames = full
     pick = [frames[int(i)] for i in np.unique(np.linspace(0, len(frames) - 1, min(max_views, len(frames))).round())]
     obj = [board.object_points[views[f][0]].astype(np.float32) for f in pick]
     img = [views[f][1].astype(np.float32) for f in pick]
-    flags = (0 if k3 else cv2.CALIB_FIX_K3) | (0 if tangential else cv2.CALIB_ZERO_TANGENT_DIST)
-    rms, K, dist, _, _ = cv2.calibrateCamera(obj, img, tuple(size), None, None, flags=flags)
-    dist = dist.ravel()[: 5 if k3 else 4]
+    lens_only = (cv2.CALIB_FIX_PRINCIPAL_POINT | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K1
+                 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3)
+    rms1, K1, d1, _, _ = cv2.calibrateCamera(obj, img, tuple(size), None, None, flags=lens_only)
+    flags = (cv2.CALIB_USE_INTRINSIC_GUESS | (0 if k3 else cv2.CALIB_FIX_K3)
+             | (0 if tangential else cv2.CALIB_ZERO_TANGENT_DIST))
+    rms, K, dist, _, _ = cv2.calibrateCamera(obj, img, tuple(size), K1.copy(), np.zeros(5), flags=flags)
+    if not (np.isfinite(rms) and rms <= rms1 and abs(K[0, 0] / K1[0, 0] - 1) < 0.1):
+        rms, K, dist = rms1, K1, np.zeros(5)
+    dist = np.asarray(dist, np.float64).ravel()[: 5 if k3 else 4]
     return K, dist, float(rms), pick
 
 
@@ -476,7 +506,8 @@ class CalibrationResult:
 
     ``per_camera``: name -> {frames_seen, intrinsic_views, intrinsic_rms_px, coverage (fraction
     of the image inside the hull of its corners), observations, rejected, median_px, p95_px,
-    rms_px, focal_sd_frac, centre_sd_mm (one standard deviation from the adjustment's
+    rms_px, focal_sd_frac, centre_sd_rig_mm (the rig as a whole: after a rigid alignment of
+    all centres), centre_sd_mm (one standard deviation from the adjustment's
     covariance at the measured corner noise, centres relative to camera ``gauge``)};
     ``warnings``: cameras whose lens is poorly determined; ``board_R`` / ``board_t``: board -> world poses
     (F, 3, 3) / (F, 3) metres of the adjusted ``frames``; ``tree``: (parent, child, shared
@@ -521,30 +552,66 @@ class CalibrationResult:
         for cam in self.rig:
             s = self.per_camera[cam.name]
             lines.append(f"{cam.name:>10} {s['frames_seen']:>6} {100 * s['coverage']:>5.0f}% {cam.K[0, 0]:>9.1f} "
-                         f"{100 * s['focal_sd_frac']:>6.2f} {s['centre_sd_mm']:>6.1f}mm {s['median_px']:>7.3f} "
+                         f"{100 * s['focal_sd_frac']:>6.2f} {s['centre_sd_rig_mm']:>6.1f}mm {s['median_px']:>7.3f} "
                          f"{s['p95_px']:>7.3f} {s['rms_px']:>7.3f} {s['rejected']:>7}")
-        lines.append(f"(+-: one standard deviation from the adjustment at the measured corner noise; centres "
-                     f"relative to camera '{self.gauge}')")
+        lines.append("(+-: one standard deviation from the adjustment at the measured corner noise; centres "
+                     "relative to the rest of the rig, its rigid motion taken out)")
         lines += ["warning: " + w for w in self.warnings]
         return "\n".join(lines)
 
 
-def _world_transform(board: Board, names, cams_R, cams_t, fr_R, fr_t, frames, *, floor_frame,
-                     origin_corner, world_from_camera, floor_pose=None):
-    """(A, b, description): X_current = A @ X_world + b for the chosen world frame."""
-    if floor_frame is not None:
+def _floor_frames(floor_frame) -> list:
+    """``floor_frame`` (None, a frame, or several) -> a list of distinct frame numbers."""
+    if floor_frame is None:
+        return []
+    frames = [int(floor_frame)] if np.ndim(floor_frame) == 0 else [int(f) for f in floor_frame]
+    return list(dict.fromkeys(frames))
+
+
+def floor_plane(board: Board, floor_poses, origin_corner: int = 0):
+    """The world frame from board poses on the floor: ``(A, b)`` with X_current = A @ X_world + b.
+
+    ``floor_poses``: ``[(R board -> current (3, 3), t (3,)), ...]``, the first one naming
+    the origin (its inner corner ``origin_corner``) and the X axis (its board x).  One pose:
+    that board's plane (Z = -board z, up from a board lying printed side up).  Several: Z
+    is the normal of the plane fitted to all their corners (least squares, the boards at
+    different places on the floor give it a lever arm that one board's tilt does not have),
+    the origin and the X axis those of the first board projected into that plane.
+    """
+    R0, t0 = floor_poses[0]
+    origin = R0 @ board.object_points[origin_corner] + t0
+    up = -R0[:, 2]
+    if len(floor_poses) > 1:
+        pts = np.concatenate([board.object_points @ R.T + t for R, t in floor_poses])
+        centroid = pts.mean(axis=0)
+        n = np.linalg.svd(pts - centroid, full_matrices=False)[2][2]
+        up = n if n @ np.mean([-R[:, 2] for R, _ in floor_poses], axis=0) > 0 else -n
+        origin = origin - ((origin - centroid) @ up) * up
+    x = R0[:, 0] - (R0[:, 0] @ up) * up
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(up, x), up]), origin
+
+
+def _world_transform(board: Board, names, cams_R, cams_t, *, floor_frames, origin_corner,
+                     world_from_camera, floor_poses=None):
+    """(A, b, description): X_current = A @ X_world + b for the chosen world frame;
+    ``floor_poses``: {frame: (R, t) board -> current} of the ``floor_frames`` seen."""
+    if floor_frames:
         if not 0 <= origin_corner < board.n_corners:
             raise CalibrateError(f"origin corner {origin_corner} is not on the board (inner corners "
                                  f"0..{board.n_corners - 1})")
-        if floor_pose is None:
-            raise CalibrateError(f"frame {floor_frame}: no camera sees the board well enough to take "
+        missing = [f for f in floor_frames if f not in (floor_poses or {})]
+        if missing:
+            raise CalibrateError(f"frame {missing[0]}: no camera sees the board well enough to take "
                                  f"the floor from it; pick a frame in which the board lies on the floor "
                                  f"in view of one or more cameras")
-        Rf, tf = floor_pose
-        M = np.diag([1.0, -1.0, -1.0])
-        o = board.object_points[origin_corner]
-        return Rf @ M, Rf @ o + tf, (f"the board on the floor in frame {floor_frame}: origin at inner corner "
-                                     f"{origin_corner}, X along the board's x, Z up, metres")
+        A, b = floor_plane(board, [floor_poses[f] for f in floor_frames], origin_corner)
+        if len(floor_frames) == 1:
+            return A, b, (f"the board on the floor in frame {floor_frames[0]}: origin at inner corner "
+                          f"{origin_corner}, X along the board's x, Z up, metres")
+        listing = ", ".join(str(f) for f in floor_frames)
+        return A, b, (f"the floor plane through the board's corners in frames {listing}: origin at inner "
+                      f"corner {origin_corner} of frame {floor_frames[0]}, X along that board's x, Z up, metres")
     name = world_from_camera if world_from_camera is not None else names[0]
     if name not in names:
         raise CalibrateError(f"--world-from-camera: no camera named '{name}'; cameras: {', '.join(names)}")
@@ -553,7 +620,7 @@ def _world_transform(board: Board, names, cams_R, cams_t, fr_R, fr_t, frames, *,
                                                    f"OpenCV axes: x right, y down, z forward)")
 
 
-def calibrate(footage_dir, board: Board, out=None, *, report_dir=None, floor_frame: int | None = None,
+def calibrate(footage_dir, board: Board, out=None, *, report_dir=None, floor_frame=None,
               origin_corner: int = 0, world_from_camera: str | None = None, step: int = 1,
               refine_intrinsics: bool = True, k3: bool = False, tangential: bool = False,
               min_corners: int = 6, min_shared: int = 3, max_view_angle_deg: float = 75.0,
@@ -564,7 +631,8 @@ def calibrate(footage_dir, board: Board, out=None, *, report_dir=None, floor_fra
     """Calibrate the rig filmed in ``footage_dir`` from the ``board`` (stages in the module
     docstring); write ``out`` (calibration.toml) and ``report_dir`` when given.
 
-    ``floor_frame`` and ``world_from_camera`` choose the world frame (not both); ``step``
+    ``floor_frame`` (a frame or a list of frames with the board on the floor) and
+    ``world_from_camera`` choose the world frame (not both); ``step``
     uses every step-th frame; ``min_shared`` frames link two cameras; a camera whose
     detected corners cover less than ``min_coverage`` of its image gets a warning;
     ``principal_sd`` (a fraction of the image diagonal) holds each principal point near the
@@ -574,21 +642,23 @@ def calibrate(footage_dir, board: Board, out=None, *, report_dir=None, floor_fra
     t0 = time.perf_counter()
     say = log or (lambda s: None)
     tell = progress or (lambda f, m: None)
-    if floor_frame is not None and world_from_camera is not None:
+    floors = _floor_frames(floor_frame)
+    if floors and world_from_camera is not None:
         raise CalibrateError("choose one world frame: --floor-frame or --world-from-camera, not both")
     footage = open_footage(footage_dir)
-    if floor_frame is not None and not 0 <= floor_frame < footage.frame_count:
-        raise CalibrateError(f"--floor-frame {floor_frame} is outside the footage (frames 0.."
-                             f"{footage.frame_count - 1})")
-    if floor_frame is not None and floor_frame % max(1, step):
-        raise CalibrateError(f"--floor-frame {floor_frame} is skipped by --step {step}; pick a multiple of the step")
+    for f in floors:
+        if not 0 <= f < footage.frame_count:
+            raise CalibrateError(f"--floor-frame {f} is outside the footage (frames 0.."
+                                 f"{footage.frame_count - 1})")
+        if f % max(1, step):
+            raise CalibrateError(f"--floor-frame {f} is skipped by --step {step}; pick a multiple of the step")
     say(f"detecting the board ({board.describe()}) in {footage.frame_count} frames of {len(footage.names)} cameras")
     tell(0.0, "detecting the board")
     det = detect_footage(footage, board, step=step, min_corners=min_corners, workers=workers,
                          progress=lambda i, n: tell(0.85 * i / max(n, 1), f"detecting the board: {i}/{n} images"))
     _check_detections(det, footage, board, str(footage.path))
     tell(0.85, "lenses and bundle adjustment")
-    result = solve_calibration(det, board, floor_frame=floor_frame, origin_corner=origin_corner,
+    result = solve_calibration(det, board, floor_frame=floors or None, origin_corner=origin_corner,
                                world_from_camera=world_from_camera, refine_intrinsics=refine_intrinsics,
                                k3=k3, tangential=tangential, min_shared=min_shared,
                                max_view_angle_deg=max_view_angle_deg, max_intrinsic_views=max_intrinsic_views,
@@ -619,21 +689,49 @@ def coverage(det: Detections, k: int) -> float:
     return float(cv2.contourArea(cv2.convexHull(uv.astype(np.float32)))) / float(w * h)
 
 
-def _centre_sd_mm(cams, cov, k) -> float:
-    """RMS (over the axes) standard deviation of camera ``k``'s centre from the (rvec, tvec)
-    covariance block, by a numerical Jacobian of c = -R^T t; millimetres."""
+def _centre_jacobian(p6) -> np.ndarray:
+    """d c / d (rvec, tvec) (3, 6) of a camera centre c = -R^T t, by central differences."""
     def centre(p):
         R = rodrigues_batch(p[:3])[0]
         return -R.T @ p[3:6]
-    p0, J = cams[k, :6], np.zeros((3, 6))
+    J = np.zeros((3, 6))
     for j in range(6):
         d = np.zeros(6)
         d[j] = 1e-6
-        J[:, j] = (centre(p0 + d) - centre(p0 - d)) / 2e-6
+        J[:, j] = (centre(p6 + d) - centre(p6 - d)) / 2e-6
+    return J
+
+
+def _centre_sd_mm(cams, cov, k) -> float:
+    """RMS (over the axes) standard deviation of camera ``k``'s centre from the (rvec, tvec)
+    covariance block, by a numerical Jacobian of c = -R^T t; millimetres."""
+    J = _centre_jacobian(cams[k, :6])
     return float(1000 * np.sqrt(np.trace(J @ cov[:6, :6] @ J.T)))
 
 
-def solve_calibration(det: Detections, board: Board, *, floor_frame: int | None = None, origin_corner: int = 0,
+def _rig_centre_sd_mm(cams, cov_full, pc: int) -> np.ndarray:
+    """(C,) the cameras' centre standard deviations (RMS over the axes, mm, unit pixel noise)
+    of the rig as a whole: the centres' covariance (relative to the gauge camera) with the
+    rigid motions of the whole rig projected out, i.e. the errors left after aligning the
+    calibrated centres rigidly (least squares) onto the true ones, as the benchmark scores
+    them; the gauge camera gets its share too."""
+    C = len(cams)
+    J = np.zeros((3 * C, C * pc))
+    for k in range(C):
+        J[3 * k:3 * k + 3, k * pc:k * pc + 6] = _centre_jacobian(cams[k, :6])
+    S = J @ cov_full @ J.T
+    centres = np.array([-rodrigues_batch(c[:3])[0].T @ c[3:6] for c in cams])
+    d = centres - centres.mean(axis=0)
+    B = np.zeros((3 * C, 6))  # linearised rigid motion: c_k -> c_k + tau + omega x d_k
+    for k in range(C):
+        B[3 * k:3 * k + 3, :3] = np.eye(3)
+        B[3 * k:3 * k + 3, 3:] = -np.array([[0, -d[k, 2], d[k, 1]], [d[k, 2], 0, -d[k, 0]], [-d[k, 1], d[k, 0], 0]])
+    P = np.eye(3 * C) - B @ np.linalg.pinv(B)
+    Sa = P @ S @ P.T
+    return 1000 * np.sqrt(np.array([np.trace(Sa[3 * k:3 * k + 3, 3 * k:3 * k + 3]) for k in range(C)]))
+
+
+def solve_calibration(det: Detections, board: Board, *, floor_frame=None, origin_corner: int = 0,
                       world_from_camera: str | None = None, refine_intrinsics: bool = True, k3: bool = False,
                       tangential: bool = False, min_shared: int = 3, max_view_angle_deg: float = 75.0,
                       max_intrinsic_views: int = 20, min_coverage: float = MIN_COVERAGE,
@@ -719,8 +817,8 @@ def solve_calibration(det: Detections, board: Board, *, floor_frame: int | None 
     # -- bundle adjustment: poses first, then with the lenses, then without outliers
     prob = _Problem(obj, uv, cam, fidx, C, len(frames), root, n_dist, False)
     cams_x, _, frames_x, r0 = bundle_adjust(prob, cams0, intr0, frames0, max_iter=30)
-    # the loss scale follows the corners' accuracy: twice the median residual, 0.25-1 px
-    f_scale = float(np.clip(2.0 * np.median(np.linalg.norm(r0, axis=1)), 0.25, 1.0))
+    # the loss scale follows the corners' accuracy (LOSS_SCALE_MEDIANS)
+    f_scale = float(np.clip(LOSS_SCALE_MEDIANS * np.median(np.linalg.norm(r0, axis=1)), *LOSS_SCALE_RANGE_PX))
     intr = intr0
     keep = np.ones(len(cam), bool)
     full = _Problem(obj, uv, cam, fidx, C, len(frames), root, n_dist, False)
@@ -746,22 +844,22 @@ def solve_calibration(det: Detections, board: Board, *, floor_frame: int | None 
     # -- world frame
     Rc, tc = rodrigues_batch(cams_x[:, :3]), cams_x[:, 3:].copy()
     Rf, tf = rodrigues_batch(frames_x[:, :3]), frames_x[:, 3:].copy()
-    floor_pose = None
-    if floor_frame is not None:
-        if floor_frame in fpos:
-            floor_pose = (Rf[fpos[floor_frame]], tf[fpos[floor_frame]])
+    floor_poses = {}
+    for ff in _floor_frames(floor_frame):
+        if ff in fpos:
+            floor_poses[ff] = (Rf[fpos[ff]], tf[fpos[ff]])
         else:  # seen only edge-on: the best camera's PnP, whatever the angle
-            seen = [k for k in range(C) if floor_frame in views_all[k]]
+            seen = [k for k in range(C) if ff in views_all[k]]
             if seen:
-                k = max(seen, key=lambda k: len(views_all[k][floor_frame][0]))
+                k = max(seen, key=lambda k: len(views_all[k][ff][0]))
                 Kk = np.array([[intr[k, 0], 0, intr[k, 2]], [0, intr[k, 1], intr[k, 3]], [0, 0, 1]])
-                p = _board_poses(board, {floor_frame: views_all[k][floor_frame]}, Kk, intr[k, 4:], 89.9)
+                p = _board_poses(board, {ff: views_all[k][ff]}, Kk, intr[k, 4:], 89.9)
                 if p:
-                    R_cb, t_cb, _ = p[floor_frame]
-                    floor_pose = (Rc[k].T @ R_cb, Rc[k].T @ (t_cb - tc[k]))
-    A, bvec, world = _world_transform(board, names, Rc, tc, Rf, tf, frames, floor_frame=floor_frame,
+                    R_cb, t_cb, _ = p[ff]
+                    floor_poses[ff] = (Rc[k].T @ R_cb, Rc[k].T @ (t_cb - tc[k]))
+    A, bvec, world = _world_transform(board, names, Rc, tc, floor_frames=_floor_frames(floor_frame),
                                       origin_corner=origin_corner, world_from_camera=world_from_camera,
-                                      floor_pose=floor_pose)
+                                      floor_poses=floor_poses)
     cameras = []
     for k, name in enumerate(names):
         K = np.array([[intr[k, 0], 0.0, intr[k, 2]], [0.0, intr[k, 1], intr[k, 3]], [0.0, 0.0, 1.0]])
@@ -773,6 +871,7 @@ def solve_calibration(det: Detections, board: Board, *, floor_frame: int | None 
 
     # -- statistics, uncertainty (the adjustment's covariance at the measured pixel noise), warnings
     fx_col = 6 + list(free).index(0) if refine_intrinsics and 0 in free else None
+    rig_sd = _rig_centre_sd_mm(cams_x, info["covariance"], cov.shape[1])
     for k, name in enumerate(names):
         e = err[(cam == k) & keep]
         s = stats[name]
@@ -782,12 +881,13 @@ def solve_calibration(det: Detections, board: Board, *, floor_frame: int | None 
                   "rms_px": float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan"),
                   "focal_sd_frac": (float(sigma * np.sqrt(cov[k, fx_col, fx_col]) / intr[k, 0])
                                     if fx_col is not None else 0.0),
-                  "centre_sd_mm": sigma * _centre_sd_mm(cams_x, cov[k], k) if k != root else 0.0})
+                  "centre_sd_mm": sigma * _centre_sd_mm(cams_x, cov[k], k) if k != root else 0.0,
+                  "centre_sd_rig_mm": float(sigma * rig_sd[k])})
         if s["coverage"] < min_coverage:
             warnings.append(f"camera '{name}': the board covered only {100 * s['coverage']:.1f} % of its image "
                             f"(under {100 * min_coverage:.0f} %): its lens distortion and focal length are "
                             f"poorly determined (focal length +-{100 * s['focal_sd_frac']:.2f} %, centre "
-                            f"+-{s['centre_sd_mm']:.0f} mm); hold the board near this camera and sweep it over "
+                            f"+-{s['centre_sd_rig_mm']:.0f} mm); hold the board near this camera and sweep it over "
                             f"its whole image, edges and corners too (the capture protocol's step 2), or "
                             f"hold the principal points near the image centres (--principal-prior 0.01)")
     e = err[keep]

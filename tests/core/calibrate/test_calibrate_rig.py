@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from mocap.cli import main
-from mocap.core.calibrate.board import (Board, BoardRenderer, board_image, make_board_footage, protocol_board_poses,
-                                        read_board, save_board,
+from mocap.core.calibrate import calibrate_rig
+from mocap.core.calibrate.board import (Board, BoardRenderer, board_image, floor_board_poses, make_board_footage,
+                                        protocol_board_poses, read_board, save_board,
                                         waved_board_poses, write_board)
 from mocap.core.calibrate.calibrate_rig import (CHARUCO_OFFSET_PX, Detections, _Detector, _link_cameras, _Problem,
                                                 bundle_adjust, calibrate, open_footage, rodrigues_batch,
@@ -28,6 +29,13 @@ N_FRAMES = 48
 
 def _angle(Ra, Rb):
     return np.degrees(np.arccos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1, 1)))
+
+
+def _aligned(P, Q):
+    """Centres ``P`` (n, 3) moved rigidly (least squares) onto ``Q``: the rig's own shape."""
+    U, _, Vt = np.linalg.svd((P - P.mean(0)).T @ (Q - Q.mean(0)))
+    Ra = (U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt).T
+    return (P - P.mean(0)) @ Ra.T + Q.mean(0)
 
 
 @pytest.fixture(scope="module")
@@ -215,18 +223,25 @@ def test_bundle_adjustment_with_lenses_converges_to_one_minimum():
 
 
 def test_reported_uncertainty_matches_the_scatter():
-    """The focal-length standard deviation the calibration reports is what repeated noisy
-    calibrations of the same rig scatter by (within a factor of two)."""
+    """The focal-length and rig-centre standard deviations the calibration reports are what
+    repeated noisy calibrations of the same rig scatter by (within a factor of two); the
+    centres' after a rigid alignment of the whole rig onto the truth, as the benchmark
+    scores them (the gauge camera has its share: the alignment spreads the error over all)."""
     rig = ring_rig(4, seed=3)
-    f_est, sds = [], []
+    f_est, sds, c_err, c_sds = [], [], [], []
     for seed in range(8):
         res = solve_calibration(_projected_detections(rig, 30, 0.5, seed=100 + seed), BOARD,
                                 world_from_camera="cam01", max_intrinsic_views=10)
         f_est.append([c.K[0, 0] / g.K[0, 0] - 1 for c, g in zip(res.rig, rig)])
         sds.append([res.per_camera[n]["focal_sd_frac"] for n in rig.names])
+        c_err.append(np.linalg.norm(_aligned(res.rig.centers, rig.centers) - rig.centers, axis=1))
+        c_sds.append([res.per_camera[n]["centre_sd_rig_mm"] / 1000 for n in rig.names])
     scatter = np.sqrt(np.mean(np.square(f_est), axis=0))   # around the truth
     ratio = scatter / np.mean(sds, axis=0)
     assert np.all((ratio > 0.33) & (ratio < 2.5)), ratio   # 8 draws: the RMS itself scatters by ~25 %
+    ratio = np.sqrt(np.mean(np.square(c_err), axis=0)) / np.mean(c_sds, axis=0)
+    assert np.all((ratio > 0.33) & (ratio < 2.5)), ratio
+    assert np.all(np.array(c_sds) > 0)
 
 
 def test_a_camera_whose_board_views_cover_little_of_its_image_is_warned_about(tmp_path):
@@ -264,7 +279,7 @@ def test_the_documented_protocol_covers_every_camera_and_calibrates_it():
     no rendering)."""
     rig = ring_rig(8)
     poses = protocol_board_poses(BOARD, rig, 300, seed=5)
-    Xc = np.einsum("fij,nj->fni", poses[0], BOARD.object_points)[1:, :, 2] + poses[1][1:, None, 2]
+    Xc = np.einsum("fij,nj->fni", poses[0], BOARD.object_points)[3:, :, 2] + poses[1][3:, None, 2]  # 0-2: floor
     assert Xc.mean(1).min() > 0.2 and Xc.mean(1).max() < 2.35  # heights a person can hold it at
     proto = _projected_detections(rig, 300, 0.0, seed=5, poses=poses)
     waved = _projected_detections(rig, 300, 0.0, seed=5)
@@ -276,14 +291,61 @@ def test_the_documented_protocol_covers_every_camera_and_calibrates_it():
     for name, p in (("protocol", protocol_board_poses(BOARD, rig4, 100, seed=7)), ("waved", None)):
         res = solve_calibration(_projected_detections(rig4, 100, 0.3, seed=7, poses=p), BOARD,
                                 world_from_camera="cam01", max_intrinsic_views=10)
-        P, Q = res.rig.centers, rig4.centers
-        U, _, Vt = np.linalg.svd((P - P.mean(0)).T @ (Q - Q.mean(0)))
-        Ra = (U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt).T
-        errs[name] = np.linalg.norm((P - P.mean(0)) @ Ra.T + Q.mean(0) - Q, axis=1).max()
+        errs[name] = np.linalg.norm(_aligned(res.rig.centers, rig4.centers) - rig4.centers, axis=1).max()
         if name == "protocol":
             assert not res.warnings
             assert max(abs(c.K[0, 0] / g.K[0, 0] - 1) for c, g in zip(res.rig, rig4)) < 0.003  # 0.13 %
     assert errs["protocol"] < 0.005 and errs["protocol"] < 0.5 * errs["waved"], errs  # 3.6 vs 12.9 mm
+
+
+def test_the_protocols_floor_frames_lie_flat_a_metre_or_more_apart():
+    Rs, ts = floor_board_poses(BOARD, 3)
+    corners = np.einsum("fij,nj->fni", Rs, BOARD.object_points) + ts[:, None]
+    assert np.abs(corners[..., 2]).max() < 1e-12 and np.allclose(Rs[:, :, 2], [0, 0, -1])  # printed side up
+    assert np.allclose(corners[0, 0], 0) and np.allclose(Rs[0][:, 0], [1, 0, 0])  # frame 0 is the world frame
+    centres = corners.mean(axis=1)
+    assert min(np.linalg.norm(centres[a] - centres[b]) for a, b in ((0, 1), (0, 2), (1, 2))) > 1.0
+    Rp, tp = protocol_board_poses(BOARD, ring_rig(8), 300, seed=5)
+    assert np.allclose(Rp[:3], Rs) and np.allclose(tp[:3], ts)
+
+
+def test_world_frame_from_several_floor_frames():
+    """The floor plane fitted through the corners of the protocol's three floor frames holds
+    the world's up axis far better than the one board's own tilt, seen at grazing angles:
+    8-camera ring at 648x484, exact corners + 1 px noise (projections only), two noise
+    draws: the worst camera centre in the world frame 28 mm from one floor frame, 13 mm from
+    three (the rig's own error is most of that), the tilt of the world's Z 0.36 -> 0.10 deg."""
+    rig = ring_rig(8)
+    poses = protocol_board_poses(BOARD, rig, 300, seed=5)
+    err = {1: [], 3: []}
+    tilt = {1: [], 3: []}
+    for seed in (0, 1):
+        det = _projected_detections(rig, 300, 1.0, seed=seed, poses=poses)
+        for n in (1, 3):
+            res = solve_calibration(det, BOARD, floor_frame=list(range(n)))
+            assert ("frames 0, 1, 2" in res.world) == (n == 3)
+            err[n].append(np.linalg.norm(res.rig.centers - rig.centers, axis=1).max())
+            # the world's up axis as the calibration has it, in the true world (cameras' view)
+            R_tw = np.mean([g.R.T @ c.R for c, g in zip(res.rig, rig)], axis=0)  # ~ calibrated world -> true
+            U, _, Vt = np.linalg.svd(R_tw)
+            tilt[n].append(np.degrees(np.arccos(np.clip((U @ Vt)[2, 2], -1, 1))))
+    one, three = np.mean(err[1]), np.mean(err[3])
+    assert three < 0.5 * one, (err, tilt)
+    assert np.mean(tilt[3]) < 0.5 * np.mean(tilt[1]), tilt
+
+
+def test_the_robust_loss_keeps_the_precision_of_least_squares(monkeypatch):
+    """On Gaussian corner noise (1 px) the robust loss, at its scale of 2 x the median
+    residual (up to 3 px), reports the focal lengths within 8 % as precise as plain least
+    squares does (measured 5 %; the scale's earlier cap of 1 px gave 21 % more: it weighed
+    the good corners down)."""
+    rig = ring_rig(4, seed=3)
+    det = _projected_detections(rig, 60, 1.0, seed=21)
+    robust = solve_calibration(det, BOARD, world_from_camera="cam01", max_intrinsic_views=10)
+    monkeypatch.setattr(calibrate_rig, "LOSS_SCALE_RANGE_PX", (1e4, 1e4))  # soft_l1 ~ least squares
+    plain = solve_calibration(det, BOARD, world_from_camera="cam01", max_intrinsic_views=10)
+    ratio = [robust.per_camera[n]["focal_sd_frac"] / plain.per_camera[n]["focal_sd_frac"] for n in rig.names]
+    assert max(ratio) < 1.08, ratio
 
 
 def test_separate_camera_groups_are_named():
