@@ -62,6 +62,8 @@ def acquire_and_refine(prep, cfg: Config, folder: Path, progress=None):
                 if hasattr(acq, a):
                     object.__setattr__(new, a, getattr(acq, a))
             acq = new
+            # the summary says what the model now is (it said "default" before the fit)
+            info = {**acq.summary_dict(), "bone_lengths": info["bone_lengths"]}
     acq.write(folder)
     if model is not acq.model:
         model.save_json(Path(folder) / "model.json")

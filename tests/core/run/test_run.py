@@ -187,3 +187,28 @@ def test_background_corrections_round_trip_and_refuse_another_background(tmp_pat
     assert load_background_changes(path, other) is None
     # made for a rig with more cameras than this one: refused too
     assert load_background_changes(path, base[:1]) is None
+
+
+def test_a_take_bottom_up_cannot_acquire_gets_its_model_from_the_silhouettes(acquiring_take, tmp_path):
+    """Bottom-up registering too few key frames (here: all 20 asked for)
+    no longer stops `mocap acquire`: the average body's lengths are fitted to the
+    silhouettes, and acquisition.json says so (its method was left at "default")."""
+    import json
+
+    from mocap.core.model.anthropometry import default_model
+    from mocap.core.model.body_model import BodyModel
+    from mocap.core.run.config import load_config
+    from mocap.core.run.run import acquire_to
+
+    cfg = load_config(overrides=["acquisition.min_key_frames=20", "bone_lengths.frames=6", "bone_lengths.rounds=1",
+                                 'bone_lengths.bones=["thigh"]', "refinement.enabled=false"])
+    acq, path = acquire_to(acquiring_take, tmp_path / "acq", cfg)
+    info = json.loads((tmp_path / "acq" / "acquisition.json").read_text())
+    assert acq.method == "silhouettes" and info["method"] == "silhouettes", info["line"]
+    assert info["line"].startswith("model acquired from the silhouettes"), info["line"]
+    assert sum(info["bone_lengths"]["registered"]) >= 4
+    model = BodyModel.load_json(path)
+    assert info["stature_m"] == pytest.approx(model.stature)
+    # the thighs were fitted: not the average body's at that stature
+    avg = default_model(model.stature).bone_lengths
+    assert abs(model.bone_lengths["r_thigh"] - avg["r_thigh"]) > 1e-3
