@@ -24,7 +24,10 @@ For each step t -> t+1 (:class:`Tracker.step`):
    (skeleton -> :func:`mocap.core.acquisition.pose_fit.fit_pose_to_joints` -> silhouette
    refinement), failing that from a heading search of the standing model at the visual
    hull's centre (:meth:`Tracker.search`), and keeps whichever pose explains the
-   silhouettes better.
+   silhouettes better, but not a re-initialisation that turns the body round (more than
+   90 degrees from the tracked heading) unless the face says so
+   (:meth:`Tracker._turned_round_unseen`: a front/back mirror image casts nearly the same
+   silhouettes and can score higher).
 
 The first pose comes from the same two sources (the paper set it by hand): :func:`track`
 tries them on the first frames until one fits, and tracks the frames before it backwards.
@@ -299,7 +302,8 @@ class Tracker:
                         found = (None, 0.0)
                     if found[0] is not None and (cand is None or found[1] > cand[1]):
                         cand = found
-                if cand is not None and cand[1] > conf and cand[1] >= cfg.min_confidence:
+                if cand is not None and cand[1] > conf and cand[1] >= cfg.min_confidence \
+                        and not self._turned_round_unseen(pose, cand[0], images, masks):
                     pose, conf = cand
                     reg, mm = register_pixels(self.model, self.rig, pose, cfg, seed=frame)
                     status = "reinitialised"
@@ -317,6 +321,27 @@ class Tracker:
         self._gray, self._smooth, self._reg = gray, smooth, reg
         sec["total"] = time.perf_counter() - t0
         return StepResult(frame, pose, self.model.joints(pose), conf, status, pred, sec)
+
+    def _turned_round_unseen(self, pose: Pose, cand: Pose, images, masks) -> bool:
+        """True when ``cand`` faces more than 90 degrees away from ``pose`` (no body turns
+        round between two frames; a front/back mirror image casts nearly the same
+        silhouettes, so a re-initialisation can score it higher) and the face
+        (core.tracking.facing, ``face_cue``) does not say that ``pose`` faces backwards or
+        ``cand`` the right way (``face_min_r``); False without the face cue."""
+        if not self.config.face_cue:
+            return False
+        from .facing import face_score, front_of_joints
+        from ..io.joints import JOINTS
+
+        J0, J1 = self.model.joints(pose), self.model.joints(cand)
+        f0, f1 = front_of_joints(J0), front_of_joints(J1)
+        if not (np.all(np.isfinite(f0)) and np.all(np.isfinite(f1))) or f0 @ f1 >= 0:
+            return False
+        head = JOINTS.index("head")
+        r = self.config.face_min_r
+        if face_score(self.rig, images, masks, J0[head], f0) < -r:
+            return False
+        return not face_score(self.rig, images, masks, J1[head], f1) > r
 
     def _reinitialise(self, pose, images, masks, bottom_up, frame):
         try:

@@ -87,3 +87,52 @@ def test_a_head_without_hair_tells_nothing():
         im[m] = (int(0.55 * shade), int(0.72 * shade), shade)
     assert np.isnan(face_score(rig, bald, masks, HEAD, front))
     assert np.isnan(face_score(rig, bald, masks, HEAD, -front))
+
+
+def test_a_reinitialisation_that_turns_the_body_round_needs_the_face():
+    """Tracker._turned_round_unseen: a candidate facing more than 90 degrees away from the
+    tracked pose is refused unless the face says the tracked pose faces backwards or the
+    candidate the right way; a smaller turn, or the face cue off, is never refused."""
+    from dataclasses import replace
+
+    from mocap.core.io.joints import JOINTS
+    from mocap.core.tracking.config import TrackingConfig
+    from mocap.core.tracking.tracker import Tracker
+
+    model = default_model(1.75, 1.0)
+    rig = _rig()
+    pose = model.standing_pose((0.1, -0.2), 0.3)
+    back = model.standing_pose((0.1, -0.2), 0.3 + np.pi)
+    turned = model.standing_pose((0.1, -0.2), 0.3 + np.deg2rad(60))
+    J = model.joints(pose)
+    head, front = J[JOINTS.index("head")], front_of_joints(J)
+
+    def views(f):
+        images, masks = [], []
+        for cam in rig:
+            im = np.full((240, 320, 3), WALL_BGR, np.uint8)
+            m = np.zeros((240, 320), np.uint8)
+            u, v = (int(round(x)) for x in cam.project(head[None])[0])
+            r = int(round(0.1 * cam.K[0, 0] / np.linalg.norm(cam.center - head)))
+            d = (cam.center - head)[:2]
+            cos = d @ f[:2] / np.linalg.norm(d)
+            cv2.circle(m, (u, v), r, 1, -1)
+            cv2.circle(im, (u, v), r, HAIR_BGR, -1)
+            if cos > -0.2:
+                w = int(round(r * min(1.0, 0.5 + cos)))
+                cv2.ellipse(im, (u, v), (max(w, 1), r), 0, 0, 360, SKIN_BGR, -1)
+            images.append(im)
+            masks.append(m > 0)
+        return images, masks
+
+    tr = Tracker.__new__(Tracker)           # only the model, the rig and the config are used
+    tr.model, tr.rig, tr.config = model, rig, TrackingConfig()
+    seen_front, seen_back = views(front), views(-front)
+    assert face_score(rig, *seen_front, head, front) > 0.8     # the views say what they should
+    assert tr._turned_round_unseen(pose, back, *seen_front)     # the face is where pose faces: refused
+    assert not tr._turned_round_unseen(pose, back, *seen_back)  # the face says pose is backwards
+    grey = [np.repeat(cv2.cvtColor(im, cv2.COLOR_BGR2GRAY)[..., None], 3, 2) for im in seen_front[0]]
+    assert tr._turned_round_unseen(pose, back, grey, seen_front[1])   # no face to tell: refused
+    assert not tr._turned_round_unseen(pose, turned, *seen_front)     # 60 degrees: not a turnaround
+    tr.config = replace(tr.config, face_cue=False)
+    assert not tr._turned_round_unseen(pose, back, *seen_front)
