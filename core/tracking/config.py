@@ -98,6 +98,12 @@ class TrackingConfig:
     #: silhouettes better (a limb the local correction cannot reach: an arm raised fast);
     #: 0 = off
     limb_search_deg: float = 0.0
+    #: in a frame still below min_confidence after the limb searches, try the trunk turned
+    #: about its long axis over the legs by +-1 and +-2 times this many degrees, refined,
+    #: keep what explains the silhouettes better and search the limbs' hull hypotheses again
+    #: from it (hips and shoulders turned apart, which the one rigid trunk cannot follow: a
+    #: kick); 0 = off (see mocap.toml for what 20 measured)
+    trunk_search_deg: float = 0.0
     #: Gauss-Newton iterations per such limb candidate (and per hull limb hypothesis)
     limb_search_iterations: int = 2
     #: every frame, move each limb to where the visual hull's part that the rest of the

@@ -42,11 +42,12 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..model.body_model import SEGMENTS, BodyModel, Pose
+from ..model.body_model import JOINTS, SEGMENTS, BodyModel, Pose
 from ..model.superquadric import SuperQuadric
 
 __all__ = ["LIMBS", "fibonacci_directions", "covered_by", "HullGrid", "limb_candidates", "pose_with_limb",
-           "residue_voxels", "improve_limbs", "improve_first_pose", "turn_limbs"]
+           "residue_voxels", "improve_limbs", "improve_first_pose", "turn_limbs", "pose_with_trunk_turned",
+           "turn_trunk"]
 
 #: (upper, lower, end) segment indices of each limb
 LIMBS = {name: tuple(SEGMENTS.index(f"{side}_{part}") for part in parts)
@@ -381,4 +382,50 @@ def turn_limbs(tracker, pose: Pose, conf: float, reg, mm, terms, masks, frame: i
         if best is not None:
             pose, conf, rendered = best
             reg, mm = registrations(rendered, tracker.rig, cfg, seed=frame), rendered.masks
+    return pose, conf, reg, mm
+
+
+def pose_with_trunk_turned(model: BodyModel, pose: Pose, angle_rad: float) -> Pose:
+    """``pose`` with the trunk turned by ``angle_rad`` about its own long axis (local z,
+    through the trunk's origin), neck, head and arms turning with it, and each leg turned
+    back (:func:`pose_with_limb`) towards where its knee and ankle were: the upper body
+    twisted over legs that stay where the silhouettes had them (the hips move round the
+    axis, so the knee and ankle move a little along their bones)."""
+    rot = np.array(pose.rotations, dtype=np.float64, copy=True)
+    J = model.joints(pose)
+    rot[0] = (Rotation.from_rotvec(rot[0]) * Rotation.from_rotvec([0.0, 0.0, float(angle_rad)])).as_rotvec()
+    out = Pose(np.asarray(pose.root_translation, dtype=np.float64), rot)
+    for leg, side in (("r_leg", "r"), ("l_leg", "l")):
+        out = pose_with_limb(model, out, LIMBS[leg], J[JOINTS.index(f"{side}_knee")],
+                             J[JOINTS.index(f"{side}_ankle")])
+    return out
+
+
+def turn_trunk(tracker, pose: Pose, conf: float, reg, mm, terms, masks, frame: int):
+    """The trunk search (``[tracking] trunk_search_deg``): the trunk turned about its long
+    axis over the legs (:func:`pose_with_trunk_turned`) by +-1 and +-2 times
+    ``trunk_search_deg``, each refined with the correction's terms (``correct_iterations``,
+    the prior at the candidate), the best kept when it raises the confidence.  For a body
+    whose hips and shoulders turn apart (a kick): the one rigid trunk follows one of them
+    and loses the heading, beyond the local correction's reach.  Returns (pose,
+    confidence, registration, model masks)."""
+    from .cues import PosedModel
+    from .solver import pose_confidence, registrations, render_model, solve_pose
+
+    cfg = tracker.config
+    ang = np.deg2rad(cfg.trunk_search_deg)
+    best = None
+    for a in (ang, -ang, 2 * ang, -2 * ang):
+        cand = pose_with_trunk_turned(tracker.model, pose, a)
+        for t in terms:
+            t.restart()
+        cand = solve_pose(tracker.model, cand, terms, cand, cfg, max(cfg.correct_iterations, 1))
+        rendered = render_model(tracker.model, tracker.rig, cand, cfg)
+        c2 = pose_confidence(rendered.masks, masks, tracker.projector, PosedModel.of(tracker.model, cand),
+                             tracker.samples)
+        if c2 > conf + 0.005 and (best is None or c2 > best[1]):
+            best = (cand, c2, rendered)
+    if best is not None:
+        pose, conf, rendered = best
+        reg, mm = registrations(rendered, tracker.rig, cfg, seed=frame), rendered.masks
     return pose, conf, reg, mm

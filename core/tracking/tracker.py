@@ -39,7 +39,11 @@ correction stays near the prediction in directions no cue sees, such as a hand's
 no joint limits (the paper, Section 5.3, found restricting joints fragile).  Every frame
 each limb is also tried where the visual hull's part that the rest of the model leaves
 unexplained is (:mod:`~mocap.core.tracking.limb_search`, ``hull_limb_search``): the way back for
-a limb that the flow lost or that started folded into the trunk's silhouette.
+a limb that the flow lost or that started folded into the trunk's silhouette.  In a frame
+still below ``min_confidence`` after that, the trunk can also be tried turned about its
+long axis over the legs (``trunk_search_deg``, off by default,
+:func:`~mocap.core.tracking.limb_search.turn_trunk`): hips and shoulders that turn apart (a
+kick) leave the one rigid trunk's heading behind.
 
 Entry points: :func:`track` (a prepared take -> :class:`TrackResult`), :func:`track_iter`
 (the same as a generator, one :class:`StepResult` per frame), :func:`track_take` (a take
@@ -272,16 +276,28 @@ class Tracker:
             pose, conf, reg, mm = turn_limbs(self, pose, conf, reg, mm, terms, masks, frame)
             sec["limb_search"] = time.perf_counter() - t6
             t6 = time.perf_counter()
-        jumped = np.zeros(0, dtype=np.int64)
+        searched = pose
         if cfg.hull_limb_search and terms and hull is not None:
             from .limb_search import improve_limbs
 
-            searched = pose
             pose, conf, reg, mm = improve_limbs(self, pose, conf, reg, mm, terms, masks, frame, hull(), base=pred,
                                                 iterations=cfg.correct_iterations)
-            jumped = np.flatnonzero(np.any(np.asarray(pose.rotations) != np.asarray(searched.rotations), axis=1))
             sec["hull_limb_search"] = time.perf_counter() - t6
             t6 = time.perf_counter()
+        if conf < cfg.min_confidence and cfg.trunk_search_deg > 0 and terms:
+            # still poorly explained after the limbs' searches: the trunk's heading
+            from .limb_search import improve_limbs, turn_trunk
+
+            turned = pose
+            pose, conf, reg, mm = turn_trunk(self, pose, conf, reg, mm, terms, masks, frame)
+            if pose is not turned and cfg.hull_limb_search and hull is not None:
+                # the limbs' hull hypotheses again, from the turned trunk
+                pose, conf, reg, mm = improve_limbs(self, pose, conf, reg, mm, terms, masks, frame, hull(),
+                                                    iterations=cfg.correct_iterations)
+            sec["trunk_search"] = time.perf_counter() - t6
+            t6 = time.perf_counter()
+        # segments that a search moved (the trunk's, the hull limb search's hypotheses)
+        jumped = np.flatnonzero(np.any(np.asarray(pose.rotations) != np.asarray(searched.rotations), axis=1))
         status = "tracked"
         if conf < cfg.min_confidence:
             status = "uncertain" if conf >= cfg.min_pose_confidence else "failed"

@@ -112,3 +112,48 @@ def test_capsules_from_one_end_equal_the_full_capsule_test():
         assert got.any() and not got.all()
     assert _capsules_from(a, b[:0], q, r).shape == (0, 600)
     assert _capsules_from(a, b, q[:0], r).shape == (200, 0)
+
+
+def test_pose_with_trunk_turned_twists_the_upper_body_over_the_legs(body):
+    """The trunk turns about its own long axis by the angle asked; neck, head and arms
+    turn rigidly with it; each leg is turned back so that its knee and ankle stay where
+    they were up to the hip's move round the axis."""
+    from scipy.spatial.transform import Rotation
+
+    from mocap.core.model.body_model import SEGMENTS
+    from mocap.core.tracking.limb_search import pose_with_trunk_turned
+
+    rng = np.random.default_rng(3)
+    pose = body.standing_pose((0.3, 0.1), 0.4)
+    rot = np.array(pose.rotations, float, copy=True)
+    rot += rng.normal(0.0, 0.3, rot.shape)             # a bent body, not the rest pose
+    pose = type(pose)(np.asarray(pose.root_translation, float), rot)
+    T = body.forward_kinematics(pose)
+    J = body.joints(pose)
+    a = np.deg2rad(25.0)
+    turned = pose_with_trunk_turned(body, pose, a)
+    T2 = body.forward_kinematics(turned)
+    J2 = body.joints(turned)
+    axis = T[0, :3, 2]
+    turn = Rotation.from_rotvec(a * axis).as_matrix()
+    o = T[0, :3, 3]
+    # the trunk: turned by the angle about its own z through its origin
+    assert np.allclose(T2[0, :3, 3], o, atol=1e-12)
+    assert np.allclose(T2[0, :3, :3], turn @ T[0, :3, :3], atol=1e-9)
+    # the hips move round the axis; neck, head and arms turn rigidly with the trunk
+    for name in ("r_thigh", "l_thigh", "neck", "head", "r_upper_arm", "l_hand"):
+        i = SEGMENTS.index(name)
+        assert np.allclose(T2[i, :3, 3] - o, turn @ (T[i, :3, 3] - o), atol=1e-9), name
+    for name in ("neck", "head", "r_upper_arm", "r_forearm", "l_hand"):
+        i = SEGMENTS.index(name)
+        assert np.allclose(T2[i, :3, :3], turn @ T[i, :3, :3], atol=1e-9), name
+    # the knees and ankles stay where they were, but for the hips' move along the bones
+    for side in ("r", "l"):
+        hip, knee, ankle = (JOINTS.index(f"{side}_{n}") for n in ("hip", "knee", "ankle"))
+        moved = np.linalg.norm(J2[hip] - J[hip])
+        assert 0.01 < moved < 0.1, moved
+        assert np.linalg.norm(J2[knee] - J[knee]) <= moved + 1e-9
+        assert np.linalg.norm(J2[ankle] - J[ankle]) <= moved + 1e-9
+        # the knee lies on the line from the new hip to the old knee
+        d1, d2 = J2[knee] - J2[hip], J[knee] - J2[hip]
+        assert np.linalg.norm(np.cross(d1, d2)) < 1e-9 * np.linalg.norm(d2) + 1e-9

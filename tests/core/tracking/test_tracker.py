@@ -336,3 +336,28 @@ def test_restart_points_find_where_a_poor_start_is_recovered():
     assert restart_points(steps(flipped, reinit=(6,)), 0.7, 4) == [6, 2]
     # a re-initialisation after a track that was better before it is no restart point
     assert restart_points(steps([0.8] * 6 + [0.72] * 6, reinit=(6,)), 0.7, 4) == []
+
+
+def test_trunk_search_brings_back_a_trunk_turned_over_the_legs(take):
+    """The previous pose has the trunk turned 40 degrees about its long axis over the
+    legs (as when hips and shoulders turn apart in a kick); the local correction leaves it
+    turned, the trunk search (candidates 20 and 40 degrees either way) turns it back."""
+    from mocap.core.model.body_model import JOINTS
+    from mocap.core.tracking.limb_search import pose_with_trunk_turned
+    from mocap.core.tracking.tracker import Tracker
+
+    f = 6
+    off = pose_with_trunk_turned(take.model, take.poses[f - 1], np.deg2rad(40.0))
+    upper = [JOINTS.index(n) for n in ("r_shoulder", "l_shoulder", "r_elbow", "l_elbow", "r_wrist", "l_wrist")]
+    errs = {}
+    for deg in (0.0, 20.0):
+        cfg = replace(CFG, trunk_search_deg=deg, min_confidence=0.99, reinitialise=False)
+        tr = Tracker(take.model, take.prep.rig, cfg)
+        tr.start(off, take.frames[f - 1][0], frame=f - 1)
+        st = tr.step(take.frames[f][0], take.frames[f][1], frame=f)
+        errs[deg] = (np.linalg.norm(st.joints[upper] - take.joints[f][upper], axis=1).max() * 1000,
+                     st.confidence, st.seconds)
+    assert errs[0.0][0] > 100, errs               # the correction alone leaves the trunk turned
+    assert errs[20.0][0] < 0.4 * errs[0.0][0], errs   # 235 -> 86 mm (the worst arm joint)
+    assert errs[20.0][1] > errs[0.0][1] + 0.3       # confidence 0.25 -> 0.87
+    assert "trunk_search" in errs[20.0][2] and "trunk_search" not in errs[0.0][2]
