@@ -24,7 +24,10 @@ For each step t -> t+1 (:class:`Tracker.step`):
    (skeleton -> :func:`mocap.core.acquisition.pose_fit.fit_pose_to_joints` -> silhouette
    refinement), failing that from a heading search of the standing model at the visual
    hull's centre (:meth:`Tracker.search`), and keeps whichever pose explains the
-   silhouettes better.
+   silhouettes better, but not a re-initialisation that turns the body round (more than
+   90 degrees from the tracked heading) unless the face says so
+   (:meth:`Tracker._turned_round_unseen`: a front/back mirror image casts nearly the same
+   silhouettes and can score higher).
 
 The first pose comes from the same two sources (the paper set it by hand): :func:`track`
 tries them on the first frames until one fits, and tracks the frames before it backwards.
@@ -36,7 +39,11 @@ correction stays near the prediction in directions no cue sees, such as a hand's
 no joint limits (the paper, Section 5.3, found restricting joints fragile).  Every frame
 each limb is also tried where the visual hull's part that the rest of the model leaves
 unexplained is (:mod:`~mocap.core.tracking.limb_search`, ``hull_limb_search``): the way back for
-a limb that the flow lost or that started folded into the trunk's silhouette.
+a limb that the flow lost or that started folded into the trunk's silhouette.  In a frame
+still below ``min_confidence`` after that, the trunk can also be tried turned about its
+long axis over the legs (``trunk_search_deg``, off by default,
+:func:`~mocap.core.tracking.limb_search.turn_trunk`): hips and shoulders that turn apart (a
+kick) leave the one rigid trunk's heading behind.
 
 Entry points: :func:`track` (a prepared take -> :class:`TrackResult`), :func:`track_iter`
 (the same as a generator, one :class:`StepResult` per frame), :func:`track_take` (a take
@@ -269,16 +276,28 @@ class Tracker:
             pose, conf, reg, mm = turn_limbs(self, pose, conf, reg, mm, terms, masks, frame)
             sec["limb_search"] = time.perf_counter() - t6
             t6 = time.perf_counter()
-        jumped = np.zeros(0, dtype=np.int64)
+        searched = pose
         if cfg.hull_limb_search and terms and hull is not None:
             from .limb_search import improve_limbs
 
-            searched = pose
             pose, conf, reg, mm = improve_limbs(self, pose, conf, reg, mm, terms, masks, frame, hull(), base=pred,
                                                 iterations=cfg.correct_iterations)
-            jumped = np.flatnonzero(np.any(np.asarray(pose.rotations) != np.asarray(searched.rotations), axis=1))
             sec["hull_limb_search"] = time.perf_counter() - t6
             t6 = time.perf_counter()
+        if conf < cfg.min_confidence and cfg.trunk_search_deg > 0 and terms:
+            # still poorly explained after the limbs' searches: the trunk's heading
+            from .limb_search import improve_limbs, turn_trunk
+
+            turned = pose
+            pose, conf, reg, mm = turn_trunk(self, pose, conf, reg, mm, terms, masks, frame)
+            if pose is not turned and cfg.hull_limb_search and hull is not None:
+                # the limbs' hull hypotheses again, from the turned trunk
+                pose, conf, reg, mm = improve_limbs(self, pose, conf, reg, mm, terms, masks, frame, hull(),
+                                                    iterations=cfg.correct_iterations)
+            sec["trunk_search"] = time.perf_counter() - t6
+            t6 = time.perf_counter()
+        # segments that a search moved (the trunk's, the hull limb search's hypotheses)
+        jumped = np.flatnonzero(np.any(np.asarray(pose.rotations) != np.asarray(searched.rotations), axis=1))
         status = "tracked"
         if conf < cfg.min_confidence:
             status = "uncertain" if conf >= cfg.min_pose_confidence else "failed"
@@ -299,7 +318,8 @@ class Tracker:
                         found = (None, 0.0)
                     if found[0] is not None and (cand is None or found[1] > cand[1]):
                         cand = found
-                if cand is not None and cand[1] > conf and cand[1] >= cfg.min_confidence:
+                if cand is not None and cand[1] > conf and cand[1] >= cfg.min_confidence \
+                        and not self._turned_round_unseen(pose, cand[0], images, masks):
                     pose, conf = cand
                     reg, mm = register_pixels(self.model, self.rig, pose, cfg, seed=frame)
                     status = "reinitialised"
@@ -317,6 +337,27 @@ class Tracker:
         self._gray, self._smooth, self._reg = gray, smooth, reg
         sec["total"] = time.perf_counter() - t0
         return StepResult(frame, pose, self.model.joints(pose), conf, status, pred, sec)
+
+    def _turned_round_unseen(self, pose: Pose, cand: Pose, images, masks) -> bool:
+        """True when ``cand`` faces more than 90 degrees away from ``pose`` (no body turns
+        round between two frames; a front/back mirror image casts nearly the same
+        silhouettes, so a re-initialisation can score it higher) and the face
+        (core.tracking.facing, ``face_cue``) does not say that ``pose`` faces backwards or
+        ``cand`` the right way (``face_min_r``); False without the face cue."""
+        if not self.config.face_cue:
+            return False
+        from .facing import face_score, front_of_joints
+        from ..io.joints import JOINTS
+
+        J0, J1 = self.model.joints(pose), self.model.joints(cand)
+        f0, f1 = front_of_joints(J0), front_of_joints(J1)
+        if not (np.all(np.isfinite(f0)) and np.all(np.isfinite(f1))) or f0 @ f1 >= 0:
+            return False
+        head = JOINTS.index("head")
+        r = self.config.face_min_r
+        if face_score(self.rig, images, masks, J0[head], f0) < -r:
+            return False
+        return not face_score(self.rig, images, masks, J1[head], f1) > r
 
     def _reinitialise(self, pose, images, masks, bottom_up, frame):
         try:
