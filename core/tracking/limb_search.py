@@ -352,13 +352,31 @@ def improve_first_pose(tracker, pose: Pose, conf: float, images, masks, voxels, 
 _LIMB_ROOTS = tuple(LIMBS[n][0] for n in ("r_arm", "l_arm", "r_leg", "l_leg"))
 
 
+def _better_candidate(tracker, cand: Pose, conf: float, best, terms, masks, iterations: int):
+    """``cand`` refined with ``terms`` (restarted; the prior at the candidate itself) and
+    scored: (pose, confidence, rendered) where it beats both ``conf`` by 0.005 and
+    ``best``'s confidence, else ``best`` (None or such a triple)."""
+    from .cues import PosedModel
+    from .solver import pose_confidence, render_model, solve_pose
+
+    cfg = tracker.config
+    for t in terms:
+        t.restart()
+    cand = solve_pose(tracker.model, cand, terms, cand, cfg, iterations)
+    rendered = render_model(tracker.model, tracker.rig, cand, cfg)
+    c2 = pose_confidence(rendered.masks, masks, tracker.projector, PosedModel.of(tracker.model, cand),
+                         tracker.samples)
+    if c2 > conf + 0.005 and (best is None or c2 > best[1]):
+        return cand, c2, rendered
+    return best
+
+
 def turn_limbs(tracker, pose: Pose, conf: float, reg, mm, terms, masks, frame: int):
     """The local limb search (``[tracking] limb_search_deg``): each upper arm and thigh
     turned about its two axes across the limb (local x and y) by +-``limb_search_deg``,
     refined with the correction's terms (prior at the candidate itself), kept when the
     confidence rises.  Returns (pose, confidence, registration, model masks)."""
-    from .cues import PosedModel
-    from .solver import pose_confidence, registrations, render_model, solve_pose
+    from .solver import registrations
 
     cfg = tracker.config
     ang = np.deg2rad(cfg.limb_search_deg)
@@ -371,14 +389,7 @@ def turn_limbs(tracker, pose: Pose, conf: float, reg, mm, terms, masks, frame: i
             rot = np.array(pose.rotations, float, copy=True)
             rot[seg] = (base * turn).as_rotvec()
             cand = Pose(np.asarray(pose.root_translation, float), rot)
-            for t in terms:
-                t.restart()
-            cand = solve_pose(tracker.model, cand, terms, cand, cfg, cfg.limb_search_iterations)
-            rendered = render_model(tracker.model, tracker.rig, cand, cfg)
-            c2 = pose_confidence(rendered.masks, masks, tracker.projector, PosedModel.of(tracker.model, cand),
-                                 tracker.samples)
-            if c2 > conf + 0.005 and (best is None or c2 > best[1]):
-                best = (cand, c2, rendered)
+            best = _better_candidate(tracker, cand, conf, best, terms, masks, cfg.limb_search_iterations)
         if best is not None:
             pose, conf, rendered = best
             reg, mm = registrations(rendered, tracker.rig, cfg, seed=frame), rendered.masks
@@ -409,22 +420,14 @@ def turn_trunk(tracker, pose: Pose, conf: float, reg, mm, terms, masks, frame: i
     whose hips and shoulders turn apart (a kick): the one rigid trunk follows one of them
     and loses the heading, beyond the local correction's reach.  Returns (pose,
     confidence, registration, model masks)."""
-    from .cues import PosedModel
-    from .solver import pose_confidence, registrations, render_model, solve_pose
+    from .solver import registrations
 
     cfg = tracker.config
     ang = np.deg2rad(cfg.trunk_search_deg)
     best = None
     for a in (ang, -ang, 2 * ang, -2 * ang):
         cand = pose_with_trunk_turned(tracker.model, pose, a)
-        for t in terms:
-            t.restart()
-        cand = solve_pose(tracker.model, cand, terms, cand, cfg, max(cfg.correct_iterations, 1))
-        rendered = render_model(tracker.model, tracker.rig, cand, cfg)
-        c2 = pose_confidence(rendered.masks, masks, tracker.projector, PosedModel.of(tracker.model, cand),
-                             tracker.samples)
-        if c2 > conf + 0.005 and (best is None or c2 > best[1]):
-            best = (cand, c2, rendered)
+        best = _better_candidate(tracker, cand, conf, best, terms, masks, max(cfg.correct_iterations, 1))
     if best is not None:
         pose, conf, rendered = best
         reg, mm = registrations(rendered, tracker.rig, cfg, seed=frame), rendered.masks
