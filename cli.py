@@ -137,6 +137,8 @@ def cmd_acquire(args) -> int:
                         progress=None if args.quiet else tqdm_progress(f"mocap acquire {Path(args.take).name}"))
     print(acq.summary())
     info = json.loads((Path(args.out) / "acquisition.json").read_text())
+    if (info.get("bone_lengths") or {}).get("message"):
+        print(info["bone_lengths"]["message"])
     if info.get("refinement"):
         if (info["refinement"].get("background") or {}).get("line"):
             print(info["refinement"]["background"]["line"])

@@ -39,7 +39,11 @@ checks that need no ground truth (:mod:`mocap.core.tracking.quality`, report/qua
   image whose estimated background the refinement corrected behind the tracked subject,
   :func:`mocap.core.tracking.refinement.reseen_background`);
 * ``real_<take>_e2e_fps``: frames per second of the whole run (background, acquisition,
-  tracking, report).
+  tracking, report);
+* ``real_<take>_chunk_jump_max_m``: the largest joint move into the first frame of a
+  checkpointed chunk of tracking (``CHUNK_FRAMES``; joints.csv, as delivered), beside
+  ``real_<take>_jump_p95_m`` / ``_jump_max_m``, the 95th percentile and largest move
+  into every other frame: a chunk that restarts the tracker shows as a jump there.
 
 The front-end figures use every 10th frame when the end-to-end run is measured too
 (to keep the benchmark near 6 minutes).  Skipped (empty dict) when the demo data cannot
@@ -53,6 +57,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+#: frames per checkpointed chunk of the end-to-end runs (``mocap run``'s default)
+CHUNK_FRAMES = 30
 
 
 def _take_metrics(path, tag: str, quick: bool, verbose: bool = False, variant: str = "",
@@ -160,7 +166,7 @@ def _end_to_end(path, tag: str, cfg, out_dir, background_from=()) -> dict:
     from mocap.core.run.run import run_take
 
     t0 = time.perf_counter()
-    res = run_take(path, out_dir, cfg, background_from=background_from)
+    res = run_take(path, out_dir, cfg, background_from=background_from, chunk_frames=CHUNK_FRAMES)
     wall = time.perf_counter() - t0
     rep = json.loads((Path(out_dir) / "report" / "summary.json").read_text())
     q = rep.get("quality", {})
@@ -187,6 +193,7 @@ def _end_to_end(path, tag: str, cfg, out_dir, background_from=()) -> dict:
         f"real_{tag}_e2e_fps": F / max(wall, 1e-9),
         f"real_{tag}_e2e_s": wall,
     }
+    out.update(_chunk_jumps(Path(out_dir) / "joints.csv", tag))
     for c, v in (((acq.get("refinement") or {}).get("background") or {}).get("corrected") or {}).items():
         out[f"real_{tag}_background_corrected_{c}"] = float(v)
     for g, (sx, sy) in ((acq.get("refinement") or {}).get("girth_scales") or {}).items():
@@ -199,6 +206,26 @@ def _end_to_end(path, tag: str, cfg, out_dir, background_from=()) -> dict:
     if q.get("iou_raw_median_min_camera") is not None:
         out[f"real_{tag}_iou_raw_median_min_camera"] = float(q["iou_raw_median_min_camera"])
     return out
+
+
+def joint_moves(frames, joints_fj3) -> tuple[np.ndarray, np.ndarray]:
+    """(frames[1:], the largest joint move into each of them, metres; NaN where a joint
+    is missing)."""
+    d = np.linalg.norm(np.diff(np.asarray(joints_fj3, float), axis=0), axis=2)
+    return np.asarray(frames)[1:], np.max(d, axis=1)
+
+
+def _chunk_jumps(joints_csv, tag: str) -> dict:
+    from mocap.core.io.joints import read_joints_csv
+
+    frames, joints = read_joints_csv(joints_csv)
+    f, move = joint_moves(frames, joints)
+    start = (f - frames[0]) % CHUNK_FRAMES == 0     # chunks count from the first frame
+    other = move[~start & np.isfinite(move)]
+    at = move[start & np.isfinite(move)]
+    return {f"real_{tag}_chunk_jump_max_m": float(at.max()) if at.size else float("nan"),
+            f"real_{tag}_jump_p95_m": float(np.percentile(other, 95)) if other.size else float("nan"),
+            f"real_{tag}_jump_max_m": float(other.max()) if other.size else float("nan")}
 
 
 def run(quick: bool = False, verbose: bool = False, end_to_end: bool = True) -> dict:

@@ -57,17 +57,19 @@ def acquire_and_refine(prep, cfg: Config, folder: Path, progress=None):
         model = fit.model
         notes.append(fit.message)
         if acq.method == "default" and model is not fit.initial_model:
-            new = replace(acq, method="silhouettes", model=model, stature_m=model.stature)
-            for a in ("_results", "_prep", "_config"):       # what the report reads
-                if hasattr(acq, a):
-                    object.__setattr__(new, a, getattr(acq, a))
-            acq = new
+            acq = _with_model(acq, model, method="silhouettes")
             # the summary says what the model now is (it said "default" before the fit)
             info = {**acq.summary_dict(), "bone_lengths": info["bone_lengths"]}
     acq.write(folder)
     if model is not acq.model:
         model.save_json(Path(folder) / "model.json")
         write_length_report(fit, prep, Path(folder) / "report")
+        if acq.method == "acquired":
+            # the summary's stature and lengths are the fitted model's, not the key frames'
+            # (model.json's); poses.json and the key-frame pictures stay the key frames'
+            acq = _with_model(acq, model)
+            info = {**acq.summary_dict(), "bone_lengths": info["bone_lengths"]}
+            (Path(folder) / "summary.txt").write_text(acq.summary() + "\n")
     if acq.method in ("default", "silhouettes") and refine:
         ref = refine_default_model(prep, model, cfg, stage_progress(progress, 0.8, 1.0))
         model = ref.model
@@ -80,6 +82,16 @@ def acquire_and_refine(prep, cfg: Config, folder: Path, progress=None):
     if notes and txt.is_file():
         txt.write_text(txt.read_text().rstrip("\n") + "\n" + "\n".join(notes) + "\n")
     return acq, model, info, models
+
+
+def _with_model(acq, model, **changes):
+    """``acq`` (an Acquisition) with ``model`` and its stature (and ``changes``), keeping
+    what its report reads."""
+    new = replace(acq, model=model, stature_m=model.stature, **changes)
+    for a in ("_results", "_prep", "_config"):
+        if hasattr(acq, a):
+            object.__setattr__(new, a, getattr(acq, a))
+    return new
 
 
 def fit_lengths(prep, acq, cfg: Config, progress=None):

@@ -144,9 +144,10 @@ def run_chunked(ckpt: "Checkpoint", frames, process_chunk, *, on_chunk=None) -> 
     ``process_chunk(chunk, previous) -> list of {name: array}`` (one per frame of
     ``chunk``) gets ``previous``: the arrays saved for the last frame of the chunk before
     (None for the first chunk), *as read back from the checkpoint*, in a fresh run as in a
-    resumed one.  A stage that carries state across frames (the tracker's pose) restarts
-    each chunk from ``previous`` and nothing else; then an interrupted-and-resumed run
-    computes exactly what an uninterrupted one does.  ``on_chunk(chunk)`` is called after
+    resumed one.  A stage that carries state across frames (the tracker's pose and motion)
+    restarts each chunk from what the checkpoint holds of the frames before it and nothing
+    else; then an interrupted-and-resumed run computes exactly what an uninterrupted one
+    does.  ``on_chunk(chunk)`` is called after
     each chunk (done or skipped), e.g. for a progress bar.
     """
     resumed = 0

@@ -5,8 +5,8 @@ exactly what an uninterrupted one does.
 
 * :func:`model_for_run`: the acquired model (with the background corrections its
   refinement made) enters the checkpoint only when complete;
-* :func:`track_resumable`: tracking in chunks of frames, each chunk restarting from the
-  last pose of the chunk before as read back from the checkpoint, in every run.
+* :func:`track_resumable`: tracking in chunks of frames, each chunk going on from the
+  last poses of the chunk before as read back from the checkpoint, in every run.
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ import numpy as np
 
 from ..model.body_model import SEGMENTS, BodyModel, Pose
 from ..model.poses import PoseSequence
-from ..tracking.tracker import TrackingError, TrackResult, track
+from ..tracking.tracker import Continuation, TrackingError, TrackResult, track
 from .acquire import acquire_and_refine
 from .background_changes import BACKGROUND_FILE, save_background_changes, with_corrections
 from .checkpoint import run_chunked
@@ -66,17 +66,29 @@ def track_resumable(prep, model, cfg, ckpt, progress):
 
     frames = list(prep.frames)
     n = len(frames)
+    index = {f: i for i, f in enumerate(frames)}
     done = [0]
     t0 = time.perf_counter()
 
+    def pose_of(rec):
+        return Pose(rec["root_translation"], rec["rotations"])
+
     def process(chunk, previous):
-        init = None
+        # the chunk goes on from the last two poses before it (the tracker's pose and
+        # motion), read back from the checkpoint, so that the track joins them; after a
+        # failed frame it starts afresh
+        follow = None
         if previous is not None and str(previous["status"]) != "failed":
-            init = Pose(previous["root_translation"], previous["rotations"])
+            before = None
+            k = index[chunk[0]] - 2
+            if str(previous["status"]) != "reinitialised" and k >= 0 and frames[k] in ckpt:
+                rec = ckpt.load(frames[k])
+                before = None if str(rec["status"]) == "failed" else pose_of(rec)
+            follow = Continuation(int(frames[index[chunk[0]] - 1]), pose_of(previous), before)
         base = done[0]
         sub = None if progress is None else (lambda f, m="": progress((base + f * len(chunk)) / n, m))
         try:
-            r = track(prep, model, cfg.tracking, initial_pose=init, frames=chunk, progress=sub)
+            r = track(prep, model, cfg.tracking, follow=follow, frames=chunk, progress=sub)
         except TrackingError:                # no first pose anywhere in this chunk
             standing = model.standing_pose()
             return [{"root_translation": standing.root_translation, "rotations": standing.rotations,

@@ -65,7 +65,7 @@ from ..model.poses import PoseSequence
 from .config import STATUSES, TrackingConfig, TrackingError
 from .solver import model_masks, pose_confidence, pose_offset, register_pixels, solve_pose, surface_samples
 
-__all__ = ['TrackingConfig', 'TrackingError', 'StepResult', 'TrackResult', 'Tracker', 'register_pixels', 'surface_samples', 'model_masks', 'track_iter', 'track', 'STATUSES']
+__all__ = ['TrackingConfig', 'TrackingError', 'Continuation', 'StepResult', 'TrackResult', 'Tracker', 'register_pixels', 'surface_samples', 'model_masks', 'track_iter', 'track', 'STATUSES']
 
 
 # ------------------------------------------------------------------------ the tracker
@@ -223,10 +223,12 @@ class Tracker:
                 return pose, conf
         return best
 
-    def start(self, pose: Pose, images, *, frame: int = 0) -> None:
-        """Set the pose of the first frame (and its images)."""
+    def start(self, pose: Pose, images, *, frame: int = 0, before: Pose | None = None) -> None:
+        """Set the pose of the first frame (and its images); ``before``: the pose of the
+        frame before it, when known (the step from it is the motion the first prediction
+        carries on)."""
         self.pose = pose
-        self._velocity = None
+        self._velocity = None if before is None else pose_offset(before, pose)
         self._gray = self._images(images)
         self._smooth = _smooth(self._gray, self.config.smooth_sigma_px)
         self._reg, _ = register_pixels(self.model, self.rig, pose, self.config, seed=frame)
@@ -436,16 +438,38 @@ class FrameInput:
     flags: tuple = ()                             # e.g. ("touching",), into poses.json
 
 
+@dataclass(frozen=True, eq=False)
+class Continuation:
+    """Where an earlier track of the same take stopped, for a track that goes on from
+    there as if it had not stopped (a run tracked in checkpointed chunks,
+    :mod:`mocap.core.run.resume`): ``pose`` was tracked at ``frame``, the frame just
+    before the ones to track now; ``before`` is the pose of the frame before that, whose
+    step to ``pose`` is the motion the next prediction carries on (None: no motion known,
+    e.g. ``pose`` was a re-initialisation)."""
+
+    frame: int
+    pose: Pose
+    before: Pose | None = None
+
+
 def track_iter(model: BodyModel, rig, frames: Iterable[FrameInput], config: TrackingConfig = TrackingConfig(),
-               *, initial_pose: Pose | None = None) -> Iterator[StepResult]:
+               *, initial_pose: Pose | None = None, follow: Continuation | None = None) -> Iterator[StepResult]:
     """Track a sequence of frames; yields one :class:`StepResult` per frame.
 
     Without ``initial_pose`` the first pose comes from the bottom-up stages: each frame's
     ``bottom_up()`` is tried until one registers (earlier frames are "failed" with NaN
-    joints and confidence 0).
+    joints and confidence 0).  With ``follow`` the first of ``frames`` is its frame: the
+    tracker starts from its pose and images there (that frame is not refined and yields
+    nothing), and every later frame is a step from the one before.
     """
     tracker = Tracker(model, rig, config)
     nan_j = np.full((len(SEGMENTS), 3), np.nan)
+    frames = iter(frames)
+    if follow is not None:
+        fi = next(frames, None)
+        if fi is None or int(fi.frame) != int(follow.frame):
+            raise TrackingError(f"a continued track must begin at frame {follow.frame}, the frame it follows")
+        tracker.start(follow.pose, fi.images, frame=fi.frame, before=follow.before)
     for fi in frames:
         with blas_limit(1):
             res = _track_one(tracker, model, fi, initial_pose, nan_j)
@@ -525,7 +549,7 @@ def collect(steps: list[StepResult], fps: float, wall: float, flags: dict | None
 
 
 def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, initial_pose: Pose | None = None,
-          progress=False, frames=None, overlap: bool = True) -> TrackResult:
+          progress=False, frames=None, overlap: bool = True, follow: Continuation | None = None) -> TrackResult:
     """Track a prepared take (:func:`mocap.core.vision.prepare.prepare_take`).
 
     ``progress``: True for a tqdm bar (frames/s), or a callback ``progress(fraction,
@@ -543,6 +567,12 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
     ``overlap``: the next frames' silhouettes, hull and subject masks are made in a
     background thread while the tracker works on the current frame (:func:`run_ahead`);
     the same results as without (False: one thread, the frames one after the other).
+
+    ``follow`` (a :class:`Continuation`, not with ``initial_pose``): the track goes on
+    from an earlier one that stopped at the frame before ``frames``: the tracker starts
+    from that frame's pose and images (its subject found where that pose stands), the
+    first frame is a step like any other, and nothing is tracked again backwards, so the
+    poses join the earlier ones without the jump of a fresh start.
     """
     from ..bottomup.registration import bottom_up as run_bottom_up
     from ..io.frames import prefetch_frames, run_ahead
@@ -554,6 +584,8 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
     vol = prep.carver.volume
     centre = 0.5 * (np.asarray(vol.lo[:2]) + np.asarray(vol.hi[:2]))
     frame_list = list(prep.frames if frames is None else frames)
+    if follow is not None and initial_pose is not None:
+        raise TrackingError("track: give initial_pose or follow, not both")
     seconds = {"read": 0.0, "silhouettes": 0.0, "hull": 0.0, "bottom_up": 0.0}
     # what the frames' producer (inputs(), perhaps in its own thread) measures
     made = {"read": 0.0, "silhouettes": 0.0, "hull": 0.0}
@@ -584,7 +616,7 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
             return out
         return bu, hull
 
-    def inputs(order):
+    def inputs(order, start_xy=None):
         prev_sel = None
         t0 = time.perf_counter()
         # the next frames decode in a thread while this one is tracked ("read" = waiting)
@@ -598,7 +630,7 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
                 t2 = time.perf_counter()
                 full = prep.carver.carve_frame(masks, allow_empty=True).voxels
                 if full.count:
-                    sel = select_subject(full, prev_sel, centre_xy=centre)
+                    sel = select_subject(full, prev_sel, centre_xy=centre if start_xy is None else start_xy)
                     prev_sel, subject = sel, sel.voxels
                     fl = ("touching",) if sel.touching else ()
                     masks = subject_masks(prep.rig, masks, full, subject)
@@ -609,10 +641,15 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
             yield FrameInput(f, imgs, masks, *lazy(masks, subject), flags=fl)
             t0 = time.perf_counter()
 
-    def frames_in(order):
-        return run_ahead(inputs(order), depth=2) if overlap else inputs(order)
+    def frames_in(order, start_xy=None):
+        return run_ahead(inputs(order, start_xy), depth=2) if overlap else inputs(order, start_xy)
 
-    it = track_iter(model, prep.rig, frames_in(frame_list), config, initial_pose=initial_pose)
+    if follow is None:
+        it = track_iter(model, prep.rig, frames_in(frame_list), config, initial_pose=initial_pose)
+    else:
+        # the subject of the followed frame: the one standing where its pose's pelvis is
+        it = track_iter(model, prep.rig, frames_in([follow.frame] + frame_list, model.joints(follow.pose)[0, :2]),
+                        config, follow=follow)
     bar = None
     report = progress if callable(progress) else None
     if progress and report is None:
@@ -631,7 +668,7 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
             report(len(steps) / max(len(frame_list), 1),
                    f"tracking frame {s.frame}: {s.status}, confidence {s.confidence:.2f}, {fps:.1f} frames/s")
     first = next((i for i, s in enumerate(steps) if np.all(np.isfinite(s.joints))), None)
-    if first is not None and first > 0:
+    if first is not None and first > 0 and follow is None:
         # backwards from the first pose to the start of the take
         back = list(track_iter(model, prep.rig, frames_in(frame_list[first::-1]), config,
                                initial_pose=steps[first].pose))
@@ -639,7 +676,7 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
             steps[first - k] = s
             if bar is not None:
                 bar.set_postfix(conf=f"{s.confidence:.2f}", status=f"{s.status} (backwards)", refresh=True)
-    for k in restart_points(steps, config.min_confidence, config.steady_frames)[:2]:
+    for k in restart_points(steps, config.min_confidence, config.steady_frames if follow is None else 0)[:2]:
         # the start tracked again backwards from where the track holds; kept unless it
         # explains the silhouettes clearly worse (it joins the rest of the take without
         # the jump of a re-initialisation)

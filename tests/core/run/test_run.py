@@ -139,6 +139,13 @@ def test_two_runs_of_a_take_are_byte_identical(two_runs):
     assert acq["method"] == "acquired" and acq["registered"] >= 5, acq["line"]
     # the silhouettes' fit of the bone lengths ran, on the 6 frames asked for
     assert len(acq["bone_lengths"]["frames"]) == 6 and sum(acq["bone_lengths"]["registered"]) >= 4, acq["bone_lengths"]
+    # the summary's stature and lengths are the fitted model's (model.json), not the key frames'
+    from mocap.core.model.body_model import BodyModel
+
+    model = BodyModel.load_json(a / "model.json")
+    assert acq["stature_m"] == pytest.approx(model.stature, abs=1e-9)
+    assert acq["bone_lengths_m"] == pytest.approx(model.bone_lengths, abs=1e-9)
+    assert f"stature: {model.stature * 1000:.0f} mm" in (a / "summary.txt").read_text()
     for name in SAME_BYTES:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
     sa, sb = (_without_timings(json.loads((o / "summary.json").read_text())) for o in (a, b))

@@ -18,7 +18,7 @@ from mocap.core.io.frames import read_frame
 from mocap.core.model.poses import read_poses_json
 from mocap.core.vision.silhouettes import segment_frames
 from mocap.core.model.synthetic import TakeSpec, make_take
-from mocap.core.tracking.tracker import FrameInput, TrackingConfig, collect, track, track_iter
+from mocap.core.tracking.tracker import Continuation, FrameInput, TrackingConfig, collect, track, track_iter
 from mocap.core.run.takes import track_take
 
 N_FRAMES = 12
@@ -193,6 +193,41 @@ def test_overlapped_frames_track_the_same_as_one_thread(take, tracked):
     np.testing.assert_array_equal(plain.joints, tracked.joints)
     np.testing.assert_array_equal(plain.confidence, tracked.confidence)
     assert plain.status == tracked.status and set(plain.timings) == set(tracked.timings)
+
+
+def test_a_track_continued_from_where_another_stopped_joins_it_without_a_jump(take, tracked):
+    """A take tracked in two pieces, the second following the first (``follow``: its last
+    two poses, as ``mocap run``'s checkpointed chunks do), gives the poses of one track
+    over the whole take, the joint frame included; restarting the second piece from the
+    first's last pose (initial_pose) is what it replaces."""
+    k = N_FRAMES // 2
+    first = track(take.prep, take.model, CFG, initial_pose=take.poses[0], frames=range(k))
+    last = [Pose(first.poses.root_translation[i], first.poses.rotations[i]) for i in (k - 2, k - 1)]
+    second = track(take.prep, take.model, CFG, frames=range(k, N_FRAMES), follow=Continuation(k - 1, last[1], last[0]))
+    np.testing.assert_array_equal(second.frames, np.arange(k, N_FRAMES))
+    joined = np.concatenate([first.joints, second.joints])
+    np.testing.assert_allclose(joined, tracked.joints, atol=1e-9)
+    assert second.status == tracked.status[k:]
+    restarted = track(take.prep, take.model, CFG, initial_pose=last[1], frames=range(k, N_FRAMES))
+    assert np.abs(restarted.joints - tracked.joints[k:]).max() > 1e-6   # it did differ
+    with pytest.raises(Exception, match="not both"):
+        track(take.prep, take.model, CFG, initial_pose=last[1], frames=range(k, N_FRAMES),
+              follow=Continuation(k - 1, last[1]))
+
+
+def test_mocap_runs_checkpointed_chunks_track_as_one_track(take, tracked):
+    """``mocap run`` tracks in checkpointed chunks (:func:`track_resumable`); each chunk
+    follows the one before, so the chunks' poses are those of one track of the take."""
+    from mocap.core.run.checkpoint import MemoryCheckpoint
+    from mocap.core.run.resume import track_resumable
+
+    cfg = load_config(overrides=["tracking.work_scale=1.0"])
+    prep = replace(take.prep, frames=list(range(N_FRAMES)))
+    whole = track(prep, take.model, cfg.tracking)
+    chunked, resumed = track_resumable(prep, take.model, cfg, MemoryCheckpoint(4), None)
+    assert resumed == 0 and whole.status == chunked.status
+    np.testing.assert_allclose(chunked.joints, whole.joints, atol=1e-9)
+    assert _errors_mm(chunked.joints, take.joints).mean() < 15
 
 
 def test_progress_callback_gets_fractions_and_messages(take):
