@@ -1,6 +1,6 @@
 """Calibrate Rig: ``core.calibrate`` on a board video, in the background, then the cameras.
 
-``MOCAP_OT_calibrate`` reads the panel's board footage folder, board file and floor frame,
+``MOCAP_OT_calibrate`` reads the panel's board footage folder, board file and floor frames,
 runs :func:`..core.calibrate.calibrate_rig.calibrate` in a worker thread (:func:`.worker.thread_steps`:
 the status bar shows its progress, Esc cancels), writes ``calibration.toml`` and the
 report folder ``calibration_report/`` into the output folder, and imports the calibrated
@@ -47,7 +47,7 @@ class MOCAP_OT_calibrate(_StepOperator, bpy.types.Operator):
         footage_dir, out = _abspath(s.calib_footage_dir), _abspath(s.output_dir)
         board = read_board(_abspath(s.calib_board))
         footage = open_footage(footage_dir)           # headers only: errors before the thread starts
-        floor = s.calib_floor_frame if s.calib_floor_frame >= 0 else None
+        floor = floor_frames(s.calib_floor_frames)
         out.mkdir(parents=True, exist_ok=True)
         res = yield from thread_steps(calibrate, footage_dir, board, out / "calibration.toml",
                                       report_dir=out / "calibration_report", floor_frame=floor)
@@ -62,6 +62,17 @@ class MOCAP_OT_calibrate(_StepOperator, bpy.types.Operator):
             self.report({'WARNING'}, w)
         return (f"calibrated {len(res.rig)} cameras: reprojection RMS {res.rms_px:.2f} px, median "
                 f"{res.median_px:.2f} px; imported {len(self._cams)} cameras; {res.path}")
+
+
+def floor_frames(text: str) -> list[int] | None:
+    """The panel's "Floor Frames" ("0", "0 150 300", "0, 150"; empty: None, the first
+    camera's frame) as frame numbers; a MocapError names what is not one."""
+    words = text.replace(",", " ").split()
+    bad = [w for w in words if not w.isdigit()]
+    if bad:
+        raise MocapError(f"Floor Frames: '{bad[0]}' is not a frame number; give the footage frames in "
+                         "which the board lies on the floor, e.g. 0 or 0 150 300 (empty: the first camera's frame)")
+    return [int(w) for w in words] or None
 
 
 CLASSES = (MOCAP_OT_calibrate,)

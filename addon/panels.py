@@ -41,7 +41,7 @@ class MOCAP_PT_main(bpy.types.Panel):
         box.label(text="Calibration", icon='OUTLINER_OB_CAMERA')
         box.prop(s, "calib_footage_dir")
         box.prop(s, "calib_board")
-        box.prop(s, "calib_floor_frame")
+        box.prop(s, "calib_floor_frames")
         box.operator("mocap.calibrate", icon='CAMERA_DATA')
 
         box = layout.box()

@@ -62,10 +62,12 @@ class MOCAP_PG_settings(bpy.types.PropertyGroup):
     calib_board: StringProperty(
         name="Board File", subtype='FILE_PATH',
         description="The board's board.toml (mocap calibrate --make-board writes one with its printable PNG)")
-    calib_floor_frame: IntProperty(
-        name="Floor Frame", default=0, min=-1,
-        description="Footage frame in which the board lies on the floor, printed side up: the world "
-                    "origin (its first inner corner), Z up; -1: the first camera's frame")
+    calib_floor_frames: StringProperty(
+        name="Floor Frames", default="0",
+        description="Footage frame(s) in which the board lies on the floor, printed side up, e.g. \"0\" "
+                    "or \"0 150 300\" (the board at different places: Z is the normal of the plane "
+                    "through all of them, steadier): the world origin is the first one's first inner "
+                    "corner, Z up; empty: the first camera's frame")
     mesh_detail: IntProperty(
         name="Mesh Detail", default=24, min=6, max=64,
         description="Vertices around each super-quadric")

@@ -24,7 +24,7 @@ def _settings(scene, d, out):
     s = scene.mocap
     s.calib_footage_dir = str(d)
     s.calib_board = str(d / "board.toml")
-    s.calib_floor_frame = 0
+    s.calib_floor_frames = "0"
     s.output_dir = str(out)
     return s
 
@@ -62,6 +62,25 @@ def test_calibrate_rig_needs_its_inputs(ext, scene, board_take, tmp_path):
     s.calib_board = str(d / "board.toml")
     s.calib_footage_dir = ""
     with pytest.raises(RuntimeError, match="board footage folder"):
+        bpy.ops.mocap.calibrate()
+    assert not ext.rig_import.camera_objects(scene)
+
+
+def test_calibrate_rig_reads_its_floor_frames(ext, scene, board_take, tmp_path):
+    """"Floor Frames" takes one frame or several ("0, 999": each is checked against the
+    footage); a word that is no frame number is one error line, nothing imported."""
+    import bpy
+
+    d, _ = board_take
+    ops = ext.mod("addon.calibrate_ops")
+    assert ops.floor_frames("0") == [0] and ops.floor_frames("0 150, 300") == [0, 150, 300]
+    assert ops.floor_frames("  ") is None
+    s = _settings(scene, d, tmp_path / "out")
+    s.calib_floor_frames = "0 x"
+    with pytest.raises(RuntimeError, match="'x' is not a frame number"):
+        bpy.ops.mocap.calibrate()
+    s.calib_floor_frames = "0, 999"
+    with pytest.raises(RuntimeError, match="999 is outside the footage"):
         bpy.ops.mocap.calibrate()
     assert not ext.rig_import.camera_objects(scene)
 
