@@ -132,6 +132,10 @@ class TrackingConfig:
     #: their mean confidence is more than 0.01 lower (a wrong first pose, e.g. the body
     #: turned the wrong way round, that a re-initialisation corrected later); 0 = off
     steady_frames: int = 8
+    #: with steady_frames: the first step whose searches moved a joint by more than this
+    #: (metres; the scorer's "lost" distance: a limb that far off was lost) is a restart
+    #: point too, when the track holds from there and was poorer before; 0 = off
+    restart_jump_m: float = 0.15
 
     def __post_init__(self):
         known = available_cues()
@@ -164,6 +168,8 @@ class TrackingConfig:
             raise ConfigError(f"[tracking] min_confidence must be in [0, 1], got {self.min_confidence}")
         if not 0 <= self.velocity_prior <= 1.5:
             raise ConfigError(f"[tracking] velocity_prior must be in [0, 1.5], got {self.velocity_prior}")
+        if self.restart_jump_m < 0:
+            raise ConfigError(f"[tracking] restart_jump_m must be >= 0 (0 = off), got {self.restart_jump_m}")
         if self.steady_frames < 0:
             raise ConfigError(f"[tracking] steady_frames must be >= 0 (0 = off), got {self.steady_frames}")
 

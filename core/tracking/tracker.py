@@ -91,6 +91,9 @@ class StepResult:
     status: str
     predicted: Pose | None = None
     seconds: dict = field(default_factory=dict)
+    #: metres: the largest joint move this step's searches made (0: none, or a
+    #: re-initialisation); a large one brought back a limb the track had lost
+    search_jump_m: float = 0.0
 
 
 def _gray(images):
@@ -300,6 +303,8 @@ class Tracker:
             t6 = time.perf_counter()
         # segments that a search moved (the trunk's, the hull limb search's hypotheses)
         jumped = np.flatnonzero(np.any(np.asarray(pose.rotations) != np.asarray(searched.rotations), axis=1))
+        jump_m = (float(np.max(np.linalg.norm(self.model.joints(pose) - self.model.joints(searched), axis=1)))
+                  if jumped.size else 0.0)
         status = "tracked"
         if conf < cfg.min_confidence:
             status = "uncertain" if conf >= cfg.min_pose_confidence else "failed"
@@ -338,7 +343,8 @@ class Tracker:
         self.pose = pose
         self._gray, self._smooth, self._reg = gray, smooth, reg
         sec["total"] = time.perf_counter() - t0
-        return StepResult(frame, pose, self.model.joints(pose), conf, status, pred, sec)
+        return StepResult(frame, pose, self.model.joints(pose), conf, status, pred, sec,
+                          0.0 if status == "reinitialised" else jump_m)
 
     def _turned_round_unseen(self, pose: Pose, cand: Pose, images, masks) -> bool:
         """True when ``cand`` faces more than 90 degrees away from ``pose`` (no body turns
@@ -676,7 +682,8 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
             steps[first - k] = s
             if bar is not None:
                 bar.set_postfix(conf=f"{s.confidence:.2f}", status=f"{s.status} (backwards)", refresh=True)
-    for k in restart_points(steps, config.min_confidence, config.steady_frames if follow is None else 0)[:2]:
+    for k in restart_points(steps, config.min_confidence, config.steady_frames if follow is None else 0,
+                            jump_m=config.restart_jump_m)[:2]:
         # the start tracked again backwards from where the track holds; kept unless it
         # explains the silhouettes clearly worse (it joins the rest of the take without
         # the jump of a re-initialisation)
@@ -701,20 +708,26 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
     return res
 
 
-def restart_points(steps, min_confidence: float, run: int) -> list[int]:
+def restart_points(steps, min_confidence: float, run: int, *, jump_m: float = 0.0) -> list[int]:
     """Where the start of a track is worth tracking again backwards, latest first: the
     step indices ``k > 0`` from which ``run`` steps in a row have a pose with confidence
     >= ``min_confidence``, the steps before having a lower mean confidence, and that are
-    either the first such index (the track holds from there after a poorer start) or a
+    either the first such index (the track holds from there after a poorer start), a
     re-initialisation (status "reinitialised": the tracker replaced its pose, e.g. a body
-    turned the wrong way round, and the poses before it may be wrong as well).  Empty
-    when ``run`` is 0."""
+    turned the wrong way round, and the poses before it may be wrong as well) or, with
+    ``jump_m`` > 0, the first step whose searches moved a joint by more than ``jump_m``
+    metres (``search_jump_m``: a limb of the first pose that the track carried wrong until
+    the hull limb search brought it back, e.g. an arm upside down).  Empty when ``run``
+    is 0."""
     if run <= 0:
         return []
     conf = np.array([s.confidence for s in steps], float)
     ok = np.array([bool(np.all(np.isfinite(s.joints))) and s.confidence >= min_confidence for s in steps])
     status = [getattr(s, "status", "") for s in steps]
     holds = [i for i in range(len(steps) - run + 1) if ok[i:i + run].all()]
+    jumps = [i for i, s in enumerate(steps) if i > 0 and jump_m > 0 and getattr(s, "search_jump_m", 0.0) > jump_m]
+    first_jump = jumps[0] if jumps else None
     out = [i for n, i in enumerate(holds)
-           if i > 0 and (n == 0 or status[i] == "reinitialised") and conf[:i].mean() < conf[i:i + run].mean()]
+           if i > 0 and (n == 0 or status[i] == "reinitialised" or i == first_jump)
+           and conf[:i].mean() < conf[i:i + run].mean()]
     return out[::-1]

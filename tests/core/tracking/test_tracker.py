@@ -350,14 +350,15 @@ def test_uncertain_frames_retry_reinitialisation_only_every_few_frames(take):
 
 def test_restart_points_find_where_a_poor_start_is_recovered():
     """Latest first: the first index from which `run` steps in a row hold (confidence >=
-    min) after poorer steps, and re-initialisations after which the track holds and
-    before which it was poorer; none when the track holds from its start (and is not
-    re-initialised), never holds, or the check is off."""
+    min) after poorer steps, and re-initialisations (and the first search jump over
+    ``jump_m``) after which the track holds and before which it was poorer; none when the
+    track holds from its start (and is not re-initialised), never holds, or the check is off."""
     from mocap.core.tracking.tracker import restart_points
 
-    def steps(conf, nan_at=(), reinit=()):
+    def steps(conf, nan_at=(), reinit=(), jumps=None):
         return [SimpleNamespace(confidence=c, status="reinitialised" if i in reinit else "tracked",
-                                joints=np.full((15, 3), np.nan) if i in nan_at else np.zeros((15, 3)))
+                                joints=np.full((15, 3), np.nan) if i in nan_at else np.zeros((15, 3)),
+                                search_jump_m=(jumps or {}).get(i, 0.0))
                 for i, c in enumerate(conf)]
     poor_start = [0.6] * 5 + [0.75] * 10
     assert restart_points(steps(poor_start), 0.7, 4) == [5]
@@ -371,6 +372,12 @@ def test_restart_points_find_where_a_poor_start_is_recovered():
     assert restart_points(steps(flipped, reinit=(6,)), 0.7, 4) == [6, 2]
     # a re-initialisation after a track that was better before it is no restart point
     assert restart_points(steps([0.8] * 6 + [0.72] * 6, reinit=(6,)), 0.7, 4) == []
+    # an arm of the first pose carried wrong until the hull limb search moved it 0.36 m at
+    # frame 5: the first such jump is a restart point (not the later one, nor a small one)
+    arm = [0.75, 0.752, 0.75, 0.748, 0.75] + [0.76] * 10
+    assert restart_points(steps(arm, jumps={5: 0.36, 9: 0.3, 2: 0.05}), 0.7, 4, jump_m=0.15) == [5]
+    assert restart_points(steps(arm, jumps={5: 0.36}), 0.7, 4) == []                 # off by default
+    assert restart_points(steps(arm, jumps={5: 0.1}), 0.7, 4, jump_m=0.15) == []     # too small a move
 
 
 def test_trunk_search_brings_back_a_trunk_turned_over_the_legs(take):
