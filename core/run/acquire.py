@@ -58,18 +58,18 @@ def acquire_and_refine(prep, cfg: Config, folder: Path, progress=None):
         notes.append(fit.message)
         if acq.method == "default" and model is not fit.initial_model:
             acq = _with_model(acq, model, method="silhouettes")
-            # the summary says what the model now is (it said "default" before the fit)
-            info = {**acq.summary_dict(), "bone_lengths": info["bone_lengths"]}
     acq.write(folder)
     if model is not acq.model:
         model.save_json(Path(folder) / "model.json")
         write_length_report(fit, prep, Path(folder) / "report")
-        if acq.method == "acquired":
-            # the summary's stature and lengths are the fitted model's, not the key frames'
-            # (model.json's); poses.json and the key-frame pictures stay the key frames'
-            acq = _with_model(acq, model)
-            info = {**acq.summary_dict(), "bone_lengths": info["bone_lengths"]}
-            (Path(folder) / "summary.txt").write_text(acq.summary() + "\n")
+        # the key-frame model's fit: poses.json and the key-frame pictures stay the key
+        # frames', the summary's stature and lengths are the fitted model's (model.json's)
+        acq = _with_model(acq, model)
+        (Path(folder) / "summary.txt").write_text(acq.summary() + "\n")
+    if lengths:
+        # the summary says what the model now is ("silhouettes", not "default"; the
+        # fitted stature and lengths)
+        info = {**acq.summary_dict(), "bone_lengths": info["bone_lengths"]}
     if acq.method in ("default", "silhouettes") and refine:
         ref = refine_default_model(prep, model, cfg, stage_progress(progress, 0.8, 1.0))
         model = ref.model

@@ -238,12 +238,21 @@ def test_progress_callback_gets_fractions_and_messages(take):
     assert all("confidence" in m and "frames/s" in m for _, m in seen)
 
 
+def _one_step(take, f: int, previous: Pose, **changes):
+    """One Tracker step from ``previous`` at frame f-1 to frame f, with CFG ``changes``,
+    every frame's searches forced (min_confidence 0.99) and no re-initialisation."""
+    from mocap.core.tracking.tracker import Tracker
+
+    tr = Tracker(take.model, take.prep.rig, replace(CFG, min_confidence=0.99, reinitialise=False, **changes))
+    tr.start(previous, take.frames[f - 1][0], frame=f - 1)
+    return tr.step(take.frames[f][0], take.frames[f][1], frame=f)
+
+
 def test_limb_search_brings_back_an_arm_the_correction_cannot_reach(take):
     """The previous pose has the right upper arm turned 45 degrees off; the local
     correction leaves it there, the limb search (candidates 35 degrees apart) brings it
     back to the silhouettes."""
     from mocap.core.model.body_model import JOINTS, SEGMENTS
-    from mocap.core.tracking.tracker import Tracker
 
     f = 6
     seg = SEGMENTS.index("r_upper_arm")
@@ -254,10 +263,7 @@ def test_limb_search_brings_back_an_arm_the_correction_cannot_reach(take):
     arm = [JOINTS.index("r_elbow"), JOINTS.index("r_wrist")]
     errs = {}
     for deg in (0.0, 35.0):
-        cfg = replace(CFG, limb_search_deg=deg, min_confidence=0.99, reinitialise=False)
-        tr = Tracker(take.model, take.prep.rig, cfg)
-        tr.start(off, take.frames[f - 1][0], frame=f - 1)
-        st = tr.step(take.frames[f][0], take.frames[f][1], frame=f)
+        st = _one_step(take, f, off, limb_search_deg=deg)
         errs[deg] = (np.linalg.norm(st.joints[arm] - take.joints[f][arm], axis=1).max() * 1000, st.confidence)
     assert errs[0.0][0] > 80                      # the correction alone leaves the arm off
     assert errs[35.0][0] < 0.5 * errs[0.0][0]     # the search brings it back
@@ -386,17 +392,13 @@ def test_trunk_search_brings_back_a_trunk_turned_over_the_legs(take):
     turned, the trunk search (candidates 20 and 40 degrees either way) turns it back."""
     from mocap.core.model.body_model import JOINTS
     from mocap.core.tracking.limb_search import pose_with_trunk_turned
-    from mocap.core.tracking.tracker import Tracker
 
     f = 6
     off = pose_with_trunk_turned(take.model, take.poses[f - 1], np.deg2rad(40.0))
     upper = [JOINTS.index(n) for n in ("r_shoulder", "l_shoulder", "r_elbow", "l_elbow", "r_wrist", "l_wrist")]
     errs = {}
     for deg in (0.0, 20.0):
-        cfg = replace(CFG, trunk_search_deg=deg, min_confidence=0.99, reinitialise=False)
-        tr = Tracker(take.model, take.prep.rig, cfg)
-        tr.start(off, take.frames[f - 1][0], frame=f - 1)
-        st = tr.step(take.frames[f][0], take.frames[f][1], frame=f)
+        st = _one_step(take, f, off, trunk_search_deg=deg)
         errs[deg] = (np.linalg.norm(st.joints[upper] - take.joints[f][upper], axis=1).max() * 1000,
                      st.confidence, st.seconds)
     assert errs[0.0][0] > 100, errs               # the correction alone leaves the trunk turned
