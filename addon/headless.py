@@ -25,6 +25,7 @@ rig) goes out as its deform bones only, the skeleton game engines take.
 from __future__ import annotations
 
 import argparse
+import gc
 import sys
 from pathlib import Path
 
@@ -128,6 +129,10 @@ def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_pat
         raise MocapError(f"cannot create the output folder {out_dir}: {exc.strerror or exc}") from None
 
     if reset:
+        # Python's wrappers of the data about to be freed are collected while it still
+        # exists: collected later, bpy 4.2's own exporters crashed in the collector
+        # (a segfault while "Garbage-collecting", inside the FBX and glTF exporters)
+        gc.collect()
         bpy.ops.wm.read_homefile(use_empty=True)
     context = bpy.context
     scene = context.scene

@@ -86,8 +86,11 @@ def ext(tmp_path_factory):
 
 @pytest.fixture
 def scene(ext):
+    import gc
+
     import bpy
 
+    gc.collect()       # the last test's wrappers, while their data exists (as addon.headless does)
     bpy.ops.wm.read_homefile(use_empty=True)
     return bpy.context.scene
 
