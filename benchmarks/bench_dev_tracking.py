@@ -38,6 +38,13 @@ same frames: ``dev_stage_silhouettes_s`` (``segment_frames``, default threads),
 :func:`~mocap.core.vision.subject.subject_masks` and the whole-image reference it replaced;
 ``dev_stage_subject_masks_identical`` 1 when they gave the same masks on every frame).
 
+Where the trunk points (:func:`headings`, from ``joints.csv`` and the ground truth's joints,
+:func:`mocap.core.model.angles.heading_error_deg`): ``<prefix>_hip_heading_error_deg_<take>``
+and ``<prefix>_shoulder_heading_error_deg_<take>`` (``dev`` or ``dev_truthmodel``), the mean
+absolute heading error of the hip and of the shoulder line over the frames, degrees;
+``dev_truth_twist_deg_<take>``: the ground truth's mean absolute difference of the two lines'
+headings (a twist between pelvis and thorax, which our one rigid trunk cannot take).
+
 ``--quick``: S1_kick's first 30 frames (``take.stop=30``, scored against those frames
 only), the truth model only (no acquisition).  Outputs under ``out/dev_tracking/``.
 Skipped (no figures) where ``../shared/takes`` is absent.
@@ -78,6 +85,23 @@ def score(joints_csv: Path, take: Path) -> dict:
     res = _scorer.score(str(joints_csv), str(take))
     Path(joints_csv).with_suffix(".score.json").write_text(json.dumps(res, indent=1))
     return res
+
+
+def headings(joints_csv: Path, take: Path) -> dict:
+    """Mean absolute heading errors of the hip and shoulder lines (degrees) of
+    ``joints_csv`` against ``take``'s ground truth, over the frames both have, and the
+    truth's own mean absolute twist (shoulder line minus hip line)."""
+    from mocap.core.io.joints import read_joints_csv
+    from mocap.core.model.angles import heading_error_deg, trunk_twist_deg
+
+    fp, P = read_joints_csv(joints_csv)
+    ft, T = read_joints_csv(take / "ground_truth" / "joints.csv")
+    common, ip, it = np.intersect1d(fp, ft, return_indices=True)
+    P, T = P[ip], T[it]
+    out = {f"{key}_heading_error_deg": float(np.nanmean(np.abs(heading_error_deg(P, T, line))))
+           for key, line in (("hip", "hips"), ("shoulder", "shoulders"))}
+    out["truth_twist_deg"] = float(np.nanmean(np.abs(trunk_twist_deg(T))))
+    return out
 
 
 def quick_take(take: Path, frames: int) -> Path:
@@ -153,7 +177,7 @@ def track_one(take: Path, model, out_dir: Path, cfg, gt_take: Path) -> tuple[dic
     t0 = time.perf_counter()
     res, _ = track_to(take, model, out_dir, cfg)
     wall = time.perf_counter() - t0
-    sc = score(out_dir / "joints.csv", gt_take)
+    sc = dict(score(out_dir / "joints.csv", gt_take), **headings(out_dir / "joints.csv", gt_take))
     t = res.timings
     tim = {"frames": t["frames"], "fps": t["frames"] / max(t["wall"], 1e-9), "fps_end_to_end": t["frames"] / wall,
            "not_tracked": sum(1 for s in res.status if s != "tracked"), "wall": wall}
@@ -168,6 +192,8 @@ def _figures(prefix: str, take: str, sc: dict | None, tim: dict | None) -> dict:
     return {f"{prefix}_mpjpe_mm_{take}": sc["mpjpe_mm"], f"{prefix}_lost_fraction_{take}": sc["lost_track_fraction"],
             f"{prefix}_elbow_deg_{take}": nan(sc["elbow_flexion_err_deg"]),
             f"{prefix}_knee_deg_{take}": nan(sc["knee_flexion_err_deg"]),
+            f"{prefix}_hip_heading_error_deg_{take}": sc["hip_heading_error_deg"],
+            f"{prefix}_shoulder_heading_error_deg_{take}": sc["shoulder_heading_error_deg"],
             f"{prefix}_frames_not_tracked_{take}": tim["not_tracked"]}
 
 
@@ -263,9 +289,11 @@ def run(quick: bool = False) -> dict:
         sc, tim = track_one(take, truth, OUT / f"{name}_truth", cfg, gt_take)
         timings.append(tim)
         res.update(_figures("dev_truthmodel", name, sc, tim))
+        res[f"dev_truth_twist_deg_{name}"] = sc["truth_twist_deg"]
         print(f"   {name:8s} truth model    MPJPE {sc['mpjpe_mm']:6.1f} mm  lost {sc['lost_track_fraction']:.3f}  "
               f"elbow {sc['elbow_flexion_err_deg'] or math.nan:5.1f}  knee {sc['knee_flexion_err_deg'] or math.nan:5.1f} "
-              f"deg  ({tim['fps']:.2f} frames/s, {tim['not_tracked']} not tracked)", flush=True)
+              f"deg  heading hips {sc['hip_heading_error_deg']:4.1f} shoulders {sc['shoulder_heading_error_deg']:4.1f} deg "
+              f"({tim['fps']:.2f} frames/s, {tim['not_tracked']} not tracked)", flush=True)
         if quick:
             continue
         if subj not in acquired:
@@ -278,6 +306,7 @@ def run(quick: bool = False) -> dict:
         timings.append(tim)
         res.update(_figures("dev", name, sc, tim))
         print(f"   {name:8s} acquired model MPJPE {sc['mpjpe_mm']:6.1f} mm  lost {sc['lost_track_fraction']:.3f}  "
+              f"heading hips {sc['hip_heading_error_deg']:4.1f} shoulders {sc['shoulder_heading_error_deg']:4.1f} deg "
               f"({tim['fps']:.2f} frames/s, {tim['not_tracked']} not tracked)", flush=True)
     stage_take = TAKES / ("S1_kick" if quick else "S2_wave")
     if stage_take.is_dir():

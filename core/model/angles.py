@@ -8,9 +8,9 @@ import warnings
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .body_model import Pose
+from .body_model import JOINTS, Pose
 
-__all__ = ['JOINT_ANGLES', 'joint_angles_deg']
+__all__ = ['JOINT_ANGLES', 'LINES', 'heading_error_deg', 'line_heading_deg', 'trunk_twist_deg', 'joint_angles_deg']
 
 
 # --------------------------------------------------------------------------------------
@@ -90,3 +90,45 @@ def joint_angles_deg(pose: Pose) -> dict[str, float]:
         eul = Rotation.from_rotvec(rv).as_euler("XYZ", degrees=True)
         eul[0] = Rotation.from_rotvec(rv[0]).as_euler("ZXY", degrees=True)
     return {name: float(sign * eul[seg, comp]) + 0.0 for name, seg, comp, sign in _ANGLE_SPEC}
+
+
+# --------------------------------------------------------------------------------------
+# Headings of the hip and shoulder lines (from joint centres alone)
+# --------------------------------------------------------------------------------------
+
+LINES: dict[str, tuple[str, str]] = {"hips": ("r_hip", "l_hip"), "shoulders": ("r_shoulder", "l_shoulder")}
+"""The body's transverse lines whose headings :func:`line_heading_deg` gives: from the
+right joint to the left one."""
+
+
+def line_heading_deg(joints_fj3, line: str) -> np.ndarray:
+    """Heading of ``line`` (a key of :data:`LINES`) in each frame, degrees about world Z
+    (0 along +X, counter-clockwise seen from above), from ``joints_fj3`` (F, 15, 3) in
+    :data:`~mocap.core.model.body_model.JOINTS` order, metres.
+
+    Joint centres alone give it, for any tracker or a ground truth: the hips' heading is
+    the pelvis's, the shoulders' the thorax's, and their difference the trunk's twist,
+    which one rigid trunk segment cannot take."""
+    if line not in LINES:
+        raise ValueError(f"unknown line {line!r}; valid: {', '.join(LINES)}")
+    J = np.asarray(joints_fj3, dtype=np.float64)
+    r, l = (JOINTS.index(n) for n in LINES[line])
+    v = J[:, l] - J[:, r]
+    return np.degrees(np.arctan2(v[:, 1], v[:, 0]))
+
+
+def _wrap_deg(d: np.ndarray) -> np.ndarray:
+    return (d + 180.0) % 360.0 - 180.0
+
+
+def heading_error_deg(pred_fj3, truth_fj3, line: str) -> np.ndarray:
+    """Per-frame heading error of ``line`` (prediction minus truth, degrees, wrapped to
+    [-180, 180)); NaN where either has a missing joint."""
+    return _wrap_deg(line_heading_deg(pred_fj3, line) - line_heading_deg(truth_fj3, line))
+
+
+def trunk_twist_deg(joints_fj3) -> np.ndarray:
+    """Per-frame twist of the trunk: the shoulder line's heading minus the hip line's,
+    degrees, wrapped to [-180, 180) (> 0: the shoulders turned counter-clockwise seen
+    from above, relative to the hips)."""
+    return _wrap_deg(line_heading_deg(joints_fj3, "shoulders") - line_heading_deg(joints_fj3, "hips"))
