@@ -103,13 +103,16 @@ def fit_shapes(model: BodyModel, frames, poses, offset_m: float, init: bool,
 
 def with_foot_height(model: BodyModel, height_m: float | None) -> BodyModel:
     """``model`` with each foot's vertical half-height y0 set so that its sole lies
-    ``height_m`` below the ankle at rest (None: unchanged)."""
+    ``height_m`` below the ankle at rest, and each shank reaching down to that sole (its
+    lower end is the heel, :func:`mocap.core.model.anthropometry.default_model`); None:
+    unchanged."""
     if height_m is None:
         return model
     sh = model.shape_array
-    for name in ("r_foot", "l_foot"):
-        i = _S[name]
+    for side in ("r", "l"):
+        i = _S[f"{side}_foot"]
         unit = model.segments[i].shape
         mp = SuperQuadric(1.0, 1.0, unit.z0, unit.d, unit.s).max_profile
         sh[i, 1] = float(height_m) / mp
+        sh[_S[f"{side}_shank"], 2] = float(np.linalg.norm(model.segments[i].offset)) + float(height_m)
     return model.with_shape_array(sh)

@@ -8,7 +8,7 @@ import numpy as np
 from .body_model import BodyModel, REST_ROTATIONS, Segment
 from .superquadric import BodyModelError, SuperQuadric
 
-__all__ = ['ANTHROPOMETRIC_RATIOS', 'default_model']
+__all__ = ['ANTHROPOMETRIC_RATIOS', 'HEEL_FRACTION', 'default_model']
 
 
 # --------------------------------------------------------------------------------------
@@ -48,6 +48,9 @@ ANTHROPOMETRIC_RATIOS: dict[str, float] = {
 }
 """Anthropometric ratios (fraction of stature) used by :func:`default_model`."""
 
+#: The part of the foot's length (heel to toe) behind the ankle joint: the heel.
+HEEL_FRACTION = 0.2
+
 # Shape exponents and tapers (d, s) of the default model.
 _DEFAULT_DS: dict[str, tuple[float, float]] = {
     "trunk": (6.0, 0.6), "neck": (4.0, 0.0), "head": (2.2, 0.0),
@@ -56,7 +59,7 @@ _DEFAULT_DS: dict[str, tuple[float, float]] = {
 }
 
 
-def default_model(stature_m: float = 1.75, build: float = 1.0) -> BodyModel:
+def default_model(stature_m: float = 1.75, build: float = 1.0, heel_fraction: float = HEEL_FRACTION) -> BodyModel:
     """An average body of the given stature, from :data:`ANTHROPOMETRIC_RATIOS`.
 
     Segment lengths and joint positions scale with the stature; cross-sections of the
@@ -71,6 +74,10 @@ def default_model(stature_m: float = 1.75, build: float = 1.0) -> BodyModel:
         Standing height, metres (0.5 .. 2.5).
     build : float
         Girth factor (0.5 .. 2).
+    heel_fraction : float
+        The part of the foot's length behind the ankle (:data:`HEEL_FRACTION`); 0: no
+        heel, the foot's whole length in front of the ankle and the shank ending near it
+        (the family of the synthetic takes, :mod:`mocap.core.model.synthetic`).
     """
     H = float(stature_m)
     b = float(build)
@@ -90,10 +97,18 @@ def default_model(stature_m: float = 1.75, build: float = 1.0) -> BodyModel:
         y0 = r[f"{kind}_y0"] * girth if y0 is None else y0
         return SuperQuadric(x0, y0, z0, d, s)
 
+    # The foot runs from the ankle forward to the toes; the heel lies behind the ankle
+    # (the malleoli stand about a fifth of the foot's length in front of the heel), where
+    # the shank's lower end, reaching down to the sole, covers it.  A foot that started at
+    # the ankle and held the whole foot's length put the toes too far out, and a real
+    # shoe's heel behind the ankle pulled the tracked ankles 2-5 cm back.
+    if not 0.0 <= heel_fraction < 0.5:
+        raise BodyModelError(f"heel_fraction must be in [0, 0.5), got {heel_fraction!r}")
     foot_d, foot_s = _DEFAULT_DS["foot"]
-    foot_unit = SuperQuadric(1.0, 1.0, r["foot_length"], foot_d, foot_s)
+    toe_len = (1.0 - heel_fraction) * r["foot_length"]
+    foot_unit = SuperQuadric(1.0, 1.0, toe_len, foot_d, foot_s)
     foot = SuperQuadric(0.5 * r["foot_width"], r["ankle_height"] / foot_unit.max_profile,
-                        r["foot_length"], foot_d, foot_s)
+                        toe_len, foot_d, foot_s)
 
     # Segments overlap at the joints, as in the paper's Figure 1: a super-quadric pinches
     # to a point at both ends of its z range, so a parent reaches past the joint into its
@@ -115,7 +130,10 @@ def default_model(stature_m: float = 1.75, build: float = 1.0) -> BodyModel:
         return 0.9 * child_x0
 
     fore, hand = sq("forearm", r["forearm_length"], b), sq("hand", r["hand_length"], 1.0)
-    shank = sq("shank", r["shank_length"] + min(reach(foot.y0), 0.6 * r["ankle_height"]), b)
+    # with a heel the shank reaches past the ankle down to the sole (its end is the heel);
+    # without (heel_fraction 0: the synthetic bodies' family) by about the foot's radius
+    shank = sq("shank", r["shank_length"] + (r["ankle_height"] if heel_fraction > 0 else
+                                             min(reach(foot.y0), 0.6 * r["ankle_height"])), b)
     segs = [
         Segment("trunk", -1, np.zeros(3), rest[0], trunk),
         Segment("neck", 0, [0.0, 0.0, trunk_len + crotch], rest[1],

@@ -25,12 +25,23 @@ from scipy.spatial.transform import Rotation
 
 from .body_model import SEGMENTS, BodyModel, Pose
 from .anthropometry import default_model
+
+#: The synthetic bodies' heel (:func:`mocap.core.model.anthropometry.default_model`): none.
+#: The sample take and the fast tests' scenes (their frames, poses and thresholds) were
+#: made with this family; the average body that acquisition starts from has a heel.
+SYNTHETIC_HEEL_FRACTION = 0.0
+
+
+def synthetic_body(stature_m: float = 1.75, build: float = 1.0):
+    """The body of a synthetic take: :func:`default_model` of the synthetic family."""
+    return default_model(stature_m, build, heel_fraction=SYNTHETIC_HEEL_FRACTION)
 from ..io.camera import Camera, Rig, look_at
 from ..errors import MocapError
 from ..io.joints import write_joints_csv
 from .render import rasterize, shade, soft_shadow, textured_background
 
-__all__ = ["TakeSpec", "ring_rig", "motion", "body_mesh", "render_frame", "make_take", "make_take_iter"]
+__all__ = ["SYNTHETIC_HEEL_FRACTION", "TakeSpec", "ring_rig", "motion", "body_mesh", "render_frame", "make_take",
+           "make_take_iter", "synthetic_body"]
 
 
 @dataclass(frozen=True)
@@ -348,7 +359,7 @@ def make_take_iter(out_dir, spec: TakeSpec = TakeSpec(), model: BodyModel | None
     out.mkdir(parents=True)
     rng = np.random.default_rng(spec.seed)
     rig = ring_rig(spec.n_cameras, spec.size, distortion=spec.distortion, seed=spec.seed)
-    model = model or default_model(spec.stature_m, spec.build)
+    model = model or synthetic_body(spec.stature_m, spec.build)
     poses = motion(model, spec.frames, spec.fps, spec.motion, spec.seed)
     write_toml(rig, out / "calibration.toml")
     backgrounds = []

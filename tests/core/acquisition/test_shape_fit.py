@@ -97,11 +97,12 @@ def test_tangent_planes_fit_the_limb_inside_the_hulls_polygon():
 
 def test_soles_lie_the_floor_ankle_height_below_the_ankles():
     """``foot_height_m`` sets each foot's vertical radius so that its sole lies that far
-    below the ankle at rest; the stature changes by the same amount."""
+    below the ankle at rest, and each shank's lower end (the heel) down to that sole."""
     from mocap.core.model.body_model import JOINTS
     mdl = default_model(1.75)
     sh = mdl.shape_array
     sh[[11, 14], 1] *= 0.85                                  # feet fitted too thin
+    sh[[10, 13], 2] -= 0.02                                  # heels short of the sole
     thin = mdl.with_shape_array(sh)
     assert thin.stature < mdl.stature - 0.005
     for h in (0.06, 0.075):
@@ -109,8 +110,10 @@ def test_soles_lie_the_floor_ankle_height_below_the_ankles():
         pose = Pose.zero()
         T = m.forward_kinematics(pose)
         top, bot = m._rest_extents()
-        for foot, ankle in ((11, "r_ankle"), (14, "l_ankle")):
-            assert m.joints(pose)[JOINTS.index(ankle), 2] - bot[foot] == pytest.approx(h, abs=1e-9)
+        for shank, foot, ankle in ((10, 11, "r_ankle"), (13, 14, "l_ankle")):
+            z = m.joints(pose)[JOINTS.index(ankle), 2]
+            assert z - bot[foot] == pytest.approx(h, abs=1e-9)
+            assert z - bot[shank] == pytest.approx(h, abs=1e-9)
             assert np.allclose(T[foot, :3, 3], m.joints(pose)[JOINTS.index(ankle)])
     assert with_foot_height(mdl, 0.039 * 1.75).stature == pytest.approx(mdl.stature, abs=1e-9)
     assert with_foot_height(thin, None) is thin

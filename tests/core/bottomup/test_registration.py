@@ -177,9 +177,9 @@ def test_feet_folded_against_the_shanks_never_give_mirrored_labels():
     """Sample take, frame 11: knees bent ~90 deg, shanks folded back, level feet tucked
     under them.  Each leg chain's tip is the heel, so "toe minus ankle" points backwards;
     that frame used to be registered with left and right swapped (arms ~1 m off)."""
-    from mocap.core.model.synthetic import motion
+    from mocap.core.model.synthetic import motion, synthetic_body
 
-    model = default_model(1.75)
+    model = synthetic_body(1.75)                # the sample take's body
     poses = motion(model, 90, 30.0, "exercise", 0)
     vox, seg = voxelize_body(model, poses[11], 0.025)
     r = bottom_up(vox)

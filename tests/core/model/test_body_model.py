@@ -10,7 +10,7 @@ from scipy.integrate import quad
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from mocap.core.model.anthropometry import ANTHROPOMETRIC_RATIOS, default_model
+from mocap.core.model.anthropometry import ANTHROPOMETRIC_RATIOS, HEEL_FRACTION, default_model
 from mocap.core.model.angles import JOINT_ANGLES, joint_angles_deg
 from mocap.core.model.body_model import JOINTS, PARENTS, REST_ROTATIONS, SEGMENTS, BodyModel, Pose, Segment
 from mocap.core.model.superquadric import BodyModelError, SuperQuadric
@@ -319,7 +319,13 @@ def test_default_model_rest_joints():
     # feet point forward (-Y) and their soles touch the ground
     T = m.forward_kinematics(pose)
     toe = T[S["r_foot"], :3, 3] + T[S["r_foot"], :3, 2] * m.segments[S["r_foot"]].shape.z0
-    assert toe[1] == pytest.approx(P[J["r_ankle"], 1] - R["foot_length"] * H)
+    assert toe[1] == pytest.approx(P[J["r_ankle"], 1] - (1 - HEEL_FRACTION) * R["foot_length"] * H)
+    # the heel: behind and below the ankle, inside the shank's lower end, which reaches
+    # down to the sole
+    heel = P[J["r_ankle"]] + [0.0, 0.02, -0.03]
+    assert m.inside(pose, heel[None])[0] >= 0
+    shank_bottom = T[S["r_shank"], :3, 3] + T[S["r_shank"], :3, 2] * m.segments[S["r_shank"]].shape.z0
+    assert shank_bottom[2] == pytest.approx(0.0, abs=1e-9)
     V = m.mesh(pose, 96, 64).vertices
     assert -1e-9 < V[:, 2].min() < 2e-4
     assert V[:, 2].max() == pytest.approx(H, abs=1e-9)
