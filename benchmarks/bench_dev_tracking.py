@@ -96,7 +96,7 @@ def headings(joints_csv: Path, take: Path) -> dict:
 
     fp, P = read_joints_csv(joints_csv)
     ft, T = read_joints_csv(take / "ground_truth" / "joints.csv")
-    common, ip, it = np.intersect1d(fp, ft, return_indices=True)
+    _, ip, it = np.intersect1d(fp, ft, return_indices=True)
     P, T = P[ip], T[it]
     out = {f"{key}_heading_error_deg": float(np.nanmean(np.abs(heading_error_deg(P, T, line))))
            for key, line in (("hip", "hips"), ("shoulder", "shoulders"))}
@@ -186,8 +186,8 @@ def track_one(take: Path, model, out_dir: Path, cfg, gt_take: Path) -> tuple[dic
 
 def _figures(prefix: str, take: str, sc: dict | None, tim: dict | None) -> dict:
     if sc is None:
-        return {f"{prefix}_mpjpe_mm_{take}": math.nan, f"{prefix}_lost_fraction_{take}": math.nan,
-                f"{prefix}_elbow_deg_{take}": math.nan, f"{prefix}_knee_deg_{take}": math.nan}
+        return {f"{prefix}_{k}_{take}": math.nan for k in ("mpjpe_mm", "lost_fraction", "elbow_deg", "knee_deg",
+                                                          "hip_heading_error_deg", "shoulder_heading_error_deg")}
     nan = lambda v: math.nan if v is None else v  # noqa: E731
     return {f"{prefix}_mpjpe_mm_{take}": sc["mpjpe_mm"], f"{prefix}_lost_fraction_{take}": sc["lost_track_fraction"],
             f"{prefix}_elbow_deg_{take}": nan(sc["elbow_flexion_err_deg"]),

@@ -25,6 +25,13 @@ from scipy.spatial.transform import Rotation
 
 from .body_model import SEGMENTS, BodyModel, Pose
 from .anthropometry import default_model
+from ..io.camera import Camera, Rig, look_at
+from ..errors import MocapError
+from ..io.joints import write_joints_csv
+from .render import rasterize, shade, soft_shadow, textured_background
+
+__all__ = ["SYNTHETIC_HEEL_FRACTION", "TakeSpec", "ring_rig", "motion", "body_mesh", "render_frame", "make_take",
+           "make_take_iter", "synthetic_body"]
 
 #: The synthetic bodies' heel (:func:`mocap.core.model.anthropometry.default_model`): none.
 #: The sample take and the fast tests' scenes (their frames, poses and thresholds) were
@@ -35,13 +42,6 @@ SYNTHETIC_HEEL_FRACTION = 0.0
 def synthetic_body(stature_m: float = 1.75, build: float = 1.0):
     """The body of a synthetic take: :func:`default_model` of the synthetic family."""
     return default_model(stature_m, build, heel_fraction=SYNTHETIC_HEEL_FRACTION)
-from ..io.camera import Camera, Rig, look_at
-from ..errors import MocapError
-from ..io.joints import write_joints_csv
-from .render import rasterize, shade, soft_shadow, textured_background
-
-__all__ = ["SYNTHETIC_HEEL_FRACTION", "TakeSpec", "ring_rig", "motion", "body_mesh", "render_frame", "make_take",
-           "make_take_iter", "synthetic_body"]
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,16 @@ def _turned(model, deg):
     return model.joints(Pose.zero((0.3, -0.2, 0.0)).with_rotation("trunk", [0.0, 0.0, np.radians(deg)]))
 
 
+def _shoulders_twisted(J, frame: int, deg: float):
+    """``J`` with frame ``frame``'s shoulders turned ``deg`` degrees about the neck (a twist)."""
+    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    neck = J[frame, JOINTS.index("neck")]
+    for n in ("r_shoulder", "l_shoulder"):
+        J[frame, JOINTS.index(n)] = neck + Rz @ (J[frame, JOINTS.index(n)] - neck)
+    return J
+
+
 def test_rest_lines_run_along_x_and_follow_a_turn_of_the_body():
     model = default_model(1.7)
     J = np.stack([_turned(model, d) for d in (0.0, 30.0, -120.0, 179.0)])
@@ -19,13 +29,8 @@ def test_rest_lines_run_along_x_and_follow_a_turn_of_the_body():
 
 
 def test_twist_is_the_difference_of_the_two_lines():
-    J = _turned(default_model(1.7), 10.0)[None].repeat(2, axis=0)
     # the second frame's shoulders turned 25 degrees further about the neck (a twist)
-    c, s = np.cos(np.radians(25.0)), np.sin(np.radians(25.0))
-    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    neck = J[1, JOINTS.index("neck")]
-    for n in ("r_shoulder", "l_shoulder"):
-        J[1, JOINTS.index(n)] = neck + Rz @ (J[1, JOINTS.index(n)] - neck)
+    J = _shoulders_twisted(_turned(default_model(1.7), 10.0)[None].repeat(2, axis=0), 1, 25.0)
     np.testing.assert_allclose(line_heading_deg(J, "hips"), [10.0, 10.0], atol=1e-9)
     np.testing.assert_allclose(line_heading_deg(J, "shoulders"), [10.0, 35.0], atol=1e-9)
 
@@ -49,10 +54,6 @@ def test_trunk_twist_of_a_rigid_trunk_is_zero_and_wraps():
     model = default_model(1.7)
     J = np.stack([_turned(model, d) for d in (0.0, 170.0)])
     np.testing.assert_allclose(trunk_twist_deg(J), [0.0, 0.0], atol=1e-9)
-    neck = J[1, JOINTS.index("neck")]
-    c, s = np.cos(np.radians(20.0)), np.sin(np.radians(20.0))
-    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    for n in ("r_shoulder", "l_shoulder"):
-        J[1, JOINTS.index(n)] = neck + Rz @ (J[1, JOINTS.index(n)] - neck)
+    J = _shoulders_twisted(J, 1, 20.0)
     # 170 + 20 = 190 for the shoulders: a twist of +20, not -340
     np.testing.assert_allclose(trunk_twist_deg(J), [0.0, 20.0], atol=1e-9)
