@@ -30,8 +30,16 @@ no fallback:
   the shoulders ``acq_dev_bu_shoulder_error_mm``.
 
 A take whose acquisition stops (too few registered frames) gives its registered count and
-NaN for the model's figures, so the table shows where it stands.  Girths are not scored:
-``subject.json`` gives only the mesh's global girth factor, not radii per segment.
+NaN for the model's figures, so the table shows where it stands.
+
+Girths: ``subject.json`` gives no radii, only the factor its subject's widths were scaled by
+(``girth``) from one mesh that every subject's lengths scale uniformly with the height, so
+the girths are scored between subjects.  For each pair of acquired models and each segment
+whose girth the acquisition fits (trunk, upper arms, forearms, thighs, shanks) the ratio of
+their mean radii (:meth:`SuperQuadric.mean_radius`), over the ratio of the true heights, is
+compared with the ratio of the true girth factors:
+``acq_dev_girth_error_frac_<segment>`` the worst |measured / true - 1| over the pairs,
+``acq_dev_girth_error_max_frac`` the worst segment (NaN with fewer than two models).
 Skipped (no figures) where ``../shared/takes`` is absent.
 """
 from __future__ import annotations
@@ -66,6 +74,32 @@ LENGTHS = {
     "shoulder_width": ("r_shoulder", "l_shoulder"), "hip_width": ("r_hip", "l_hip"),
     "pelvis_to_neck": ("pelvis", "neck"), "neck_to_head_centre": ("neck", "head"),
 }
+
+
+#: the segments whose girths the acquisition fits to the silhouettes (both sides)
+GIRTH_SEGMENTS = ("trunk", "upper_arm", "forearm", "thigh", "shank")
+
+
+def girth_ratio_errors(subjects: dict) -> dict:
+    """Worst |measured / true - 1| over the pairs of ``subjects`` (name -> (BodyModel,
+    subject.json dict)) of each GIRTH_SEGMENTS' girth ratio: the mean radii's ratio over
+    the true heights' ratio against the true girth factors' ratio."""
+    from mocap.core.model.body_model import SEGMENTS
+
+    names = sorted(subjects)
+    worst = {g: math.nan for g in GIRTH_SEGMENTS}
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            (ma, ta), (mb, tb) = subjects[a], subjects[b]
+            true = ta["girth"] / tb["girth"]
+            scale = ta["height_m"] / tb["height_m"]
+            for g in GIRTH_SEGMENTS:
+                for k, seg in enumerate(SEGMENTS):
+                    if seg == g or seg.endswith("_" + g):
+                        ratio = ma.segments[k].shape.mean_radius() / mb.segments[k].shape.mean_radius()
+                        err = abs(ratio / scale / true - 1.0)
+                        worst[g] = err if math.isnan(worst[g]) else max(worst[g], err)
+    return worst
 
 
 def model_lengths(model) -> dict:
@@ -115,6 +149,7 @@ def score_take(take: Path) -> dict:
     out[f"acq_dev_bone_error_worst_{name}"] = worst
     out[f"acq_dev_bone_error_mean_mm_{name}"] = float(np.mean(list(err.values())))
     out["_bu"] = bottom_up_joint_errors(take, acq)
+    out["_model"] = (model, truth)
     return out
 
 
@@ -190,10 +225,13 @@ def run(quick: bool = False) -> dict:
         return {}
     res: dict = {}
     bu: dict = {}
+    models: dict = {}
     for take in takes[:1] if quick else takes:
         r = score_take(take)
         for k, v in r.pop("_bu", {}).items():
             bu.setdefault(k, []).extend(v)
+        if "_model" in r:
+            models[take.name] = r.pop("_model")
         res.update(r)
     names = [t.name.removesuffix("_acquisition") for t in (takes[:1] if quick else takes)]
 
@@ -206,6 +244,11 @@ def run(quick: bool = False) -> dict:
     res["acq_dev_bone_error_max_mm"] = worst("acq_dev_bone_error_max_mm")
     res["acq_dev_bone_error_mean_mm"] = worst("acq_dev_bone_error_mean_mm", lambda v: float(np.mean(v)))
     res["acq_dev_seconds_per_take"] = max(res[f"acq_dev_seconds_{n}"] for n in names)
+    girth = girth_ratio_errors(models)
+    for g, v in girth.items():
+        res[f"acq_dev_girth_error_frac_{g}"] = v
+    res["acq_dev_girth_error_max_frac"] = math.nan if any(math.isnan(v) for v in girth.values()) \
+        else max(girth.values())
 
     def med(v):
         return float(np.median(v) * 1000) if v else math.nan

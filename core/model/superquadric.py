@@ -247,6 +247,12 @@ class SuperQuadric:
         frac = 1.0 if math.isinf(self.d) else self.d / (self.d + 1.0)
         return math.pi * self.x0 * self.y0 * self.z0 * frac * (1.0 + 0.5 * self.s)
 
+    def mean_radius(self) -> float:
+        """Radius in metres of the circular cylinder of the same length and volume: one
+        girth figure per segment that its taper, squareness and ellipticity do not change
+        (the square root of the mean cross-section area over pi)."""
+        return math.sqrt(self.volume() / (math.pi * self.z0))
+
     # ---- distance --------------------------------------------------------------------
 
     def distance(self, points) -> np.ndarray:

@@ -120,6 +120,7 @@ def test_cylinder_special_case():
     assert not np.any(sq.inside(np.array([[0, 0, -1e-6], [0, 0, z0 + 1e-6]])))
     assert sq.inside(np.array([[0.0, 0.0, 1e-6]]))[0]
     assert sq.volume() == pytest.approx(np.pi * x0 * y0 * z0, rel=1e-12)
+    assert sq.mean_radius() == pytest.approx(math.sqrt(x0 * y0), rel=1e-12)
     # exact distances of a cylinder: to the side and to the caps
     assert sq.distance(np.array([[x0 + 0.02, 0, 0.15]]))[0] == pytest.approx(0.02, abs=1e-9)
     assert sq.distance(np.array([[0.01, 0, -0.03]]))[0] == pytest.approx(0.03, abs=1e-9)
@@ -151,6 +152,9 @@ def test_profile_equation_and_volume(d, s):
     a2 = lambda tt: float(sq.profile(np.array([tt * z0]))[0] ** 2)
     numeric = np.pi * x0 * y0 * z0 * quad(a2, 0, 1, limit=200, points=[0.5])[0]
     assert sq.volume() == pytest.approx(numeric, rel=1e-7)
+    # the mean cross-section, sampled along the axis, is pi times the mean radius squared
+    area = np.pi * x0 * y0 * sq.profile(np.linspace(0, z0, 200001)) ** 2
+    assert np.pi * sq.mean_radius() ** 2 == pytest.approx(area.mean(), rel=1e-4)
     V, F = sq.mesh()
     assert mesh_volume(V, F) == pytest.approx(sq.volume(), rel=0.03)
     V, F = sq.mesh(96, 64)
