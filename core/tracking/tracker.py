@@ -717,8 +717,10 @@ def restart_points(steps, min_confidence: float, run: int, *, jump_m: float = 0.
     turned the wrong way round, and the poses before it may be wrong as well) or, with
     ``jump_m`` > 0, the first step whose searches moved a joint by more than ``jump_m``
     metres (``search_jump_m``: a limb of the first pose that the track carried wrong until
-    the hull limb search brought it back, e.g. an arm upside down).  Empty when ``run``
-    is 0."""
+    the hull limb search brought it back, e.g. an arm upside down), or the last of the
+    jumps that follow it each within ``run`` steps of the one before (the track did not
+    hold in between: the searches brought back one limb after another).  Empty when
+    ``run`` is 0."""
     if run <= 0:
         return []
     conf = np.array([s.confidence for s in steps], float)
@@ -726,7 +728,13 @@ def restart_points(steps, min_confidence: float, run: int, *, jump_m: float = 0.
     status = [getattr(s, "status", "") for s in steps]
     holds = [i for i in range(len(steps) - run + 1) if ok[i:i + run].all()]
     jumps = [i for i, s in enumerate(steps) if i > 0 and jump_m > 0 and getattr(s, "search_jump_m", 0.0) > jump_m]
+    # the start's jumps: the first and each that follows the one before within ``run``
+    # steps (the track did not hold in between: each search brought back another limb)
     first_jump = jumps[0] if jumps else None
+    for j in jumps[1:]:
+        if j - first_jump >= run:
+            break
+        first_jump = j
     out = [i for n, i in enumerate(holds)
            if i > 0 and (n == 0 or status[i] == "reinitialised" or i == first_jump)
            and conf[:i].mean() < conf[i:i + run].mean()]

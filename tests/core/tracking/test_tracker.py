@@ -384,6 +384,9 @@ def test_restart_points_find_where_a_poor_start_is_recovered():
     assert restart_points(steps(arm, jumps={5: 0.36, 9: 0.3, 2: 0.05}), 0.7, 4, jump_m=0.15) == [5]
     assert restart_points(steps(arm, jumps={5: 0.36}), 0.7, 4) == []                 # off by default
     assert restart_points(steps(arm, jumps={5: 0.1}), 0.7, 4, jump_m=0.15) == []     # too small a move
+    # a second jump before the track held: the limbs were wrong until the later one
+    arm2 = [0.75, 0.752, 0.75, 0.748, 0.75, 0.75, 0.75] + [0.76] * 10
+    assert restart_points(steps(arm2, jumps={3: 0.3, 5: 0.05, 6: 0.27, 10: 0.4}), 0.7, 4, jump_m=0.15) == [6]
 
 
 def test_trunk_search_brings_back_a_trunk_turned_over_the_legs(take):
