@@ -687,15 +687,19 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
         # the start tracked again backwards from where the track holds; kept unless it
         # explains the silhouettes clearly worse (it joins the rest of the take without
         # the jump of a re-initialisation)
-        back = list(track_iter(model, prep.rig, frames_in(frame_list[k::-1]), config,
-                               initial_pose=steps[k].pose))[1:]
-        if len(back) == k and (np.mean([s.confidence for s in back])
-                               >= np.mean([s.confidence for s in steps[:k]]) - 0.01):
+        # the earlier frames, tracked back until the two tracks meet (the same poses from
+        # there on: the rest is not tracked again, and an earlier restart point is tried)
+        back, met = _track_back(model, prep.rig, frames_in(frame_list[k::-1]), config, steps, k,
+                                0.5 * config.restart_jump_m)
+        if back and (len(back) == k or met) and (np.mean([s.confidence for s in back])
+                                                 >= np.mean([s.confidence for s in steps[k - len(back):k]]) - 0.01):
             for j, s in enumerate(back, start=1):
                 steps[k - j] = s
             if bar is not None:
-                bar.set_postfix(conf=f"{steps[0].confidence:.2f}", status="start tracked backwards", refresh=True)
-            break
+                bar.set_postfix(conf=f"{steps[k - len(back)].confidence:.2f}", status="start tracked backwards",
+                                refresh=True)
+            if not met:
+                break
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close()
@@ -706,6 +710,30 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
     # frames/s without decoding the image files (which depends on the storage format)
     res.timings["wall_without_read"] = wall - seconds["read"]
     return res
+
+
+def _track_back(model, rig, frames, config, steps, k: int, meet_m: float) -> tuple[list, bool]:
+    """Track ``frames`` (step ``k``'s frame, then the ones before it, latest first) from
+    ``steps[k]``'s pose.  Returns the backward steps of the frames before ``k`` (latest
+    first) and whether the track stopped where it met the forward one: a step whose joints
+    all lie within ``meet_m`` metres of the forward step of its frame (not included;
+    ``meet_m`` 0: never, every frame is tracked)."""
+    it = track_iter(model, rig, frames, config, initial_pose=steps[k].pose)
+    out: list = []
+    try:
+        next(it, None)                        # frame k itself, refined again
+        for i, s in enumerate(it, start=1):
+            fwd = steps[k - i].joints
+            if meet_m > 0 and np.all(np.isfinite(s.joints)) and np.all(np.isfinite(fwd)) and \
+                    float(np.linalg.norm(s.joints - fwd, axis=1).max()) < meet_m:
+                return out, True
+            out.append(s)
+        return out, False
+    finally:
+        it.close()
+        close = getattr(frames, "close", None)
+        if close is not None:
+            close()
 
 
 def restart_points(steps, min_confidence: float, run: int, *, jump_m: float = 0.0) -> list[int]:

@@ -389,6 +389,32 @@ def test_restart_points_find_where_a_poor_start_is_recovered():
     assert restart_points(steps(arm2, jumps={3: 0.3, 5: 0.05, 6: 0.27, 10: 0.4}), 0.7, 4, jump_m=0.15) == [6]
 
 
+def test_tracking_back_stops_where_it_meets_the_forward_track(take):
+    """The start's restart tracks back from step k until a backward pose agrees with the
+    forward pose of its frame (every joint within meet_m): frames the forward track had
+    right are not tracked again; where it had them wrong the backward poses are returned."""
+    from mocap.core.tracking.tracker import _track_back
+
+    fwd = list(track_iter(take.model, take.prep.rig, _inputs(take), CFG, initial_pose=take.poses[0]))
+    k = 8
+
+    def back_frames():
+        return (fi for fi in reversed(list(_inputs(take))[:k + 1]))
+
+    back, met = _track_back(take.model, take.prep.rig, back_frames(), CFG, fwd, k, 0.075)
+    assert met and back == []                         # the same track: met at once
+    back, met = _track_back(take.model, take.prep.rig, back_frames(), CFG, fwd, k, 0.0)
+    assert not met and [s.frame for s in back] == list(range(k - 1, -1, -1))
+    # the forward track 30 cm off in frames 5-7: tracked back to frame 4, where they meet
+    wrong = list(fwd)
+    for f in (5, 6, 7):
+        wrong[f] = replace(fwd[f], joints=fwd[f].joints + np.array([0.3, 0.0, 0.0]))
+    back, met = _track_back(take.model, take.prep.rig, back_frames(), CFG, wrong, k, 0.075)
+    assert met and [s.frame for s in back] == [7, 6, 5]
+    err = _errors_mm(np.stack([s.joints for s in back]), take.joints[[7, 6, 5]])
+    assert err.mean() < 20
+
+
 def test_trunk_search_brings_back_a_trunk_turned_over_the_legs(take):
     """The previous pose has the trunk turned 40 degrees about its long axis over the
     legs (as when hips and shoulders turn apart in a kick); the local correction leaves it
