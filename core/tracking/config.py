@@ -128,13 +128,16 @@ class TrackingConfig:
     subject_masks: bool = True
     #: track(): when the track only holds (``steady_frames`` frames in a row at
     #: min_confidence or more) after a poorer start, or after a re-initialisation, the
-    #: start is tracked again backwards from there, and its frames take those poses unless
-    #: their mean confidence is more than 0.01 lower (a wrong first pose, e.g. the body
-    #: turned the wrong way round, that a re-initialisation corrected later); 0 = off
+    #: start is tracked again backwards from there (until the backward track meets the
+    #: forward one: every joint within half restart_jump_m), and those frames take its
+    #: poses unless their mean confidence is more than 0.01 lower (a wrong first pose,
+    #: e.g. the body turned the wrong way round, that a re-initialisation corrected
+    #: later); 0 = off
     steady_frames: int = 8
     #: with steady_frames: the first step whose searches moved a joint by more than this
-    #: (metres; the scorer's "lost" distance: a limb that far off was lost) is a restart
-    #: point too, when the track holds from there and was poorer before; 0 = off
+    #: (metres; the scorer's "lost" distance: a limb that far off was lost), or the last
+    #: of the jumps that follow it each within steady_frames steps, is a restart point
+    #: too, when the track holds from there and was poorer before; 0 = off
     restart_jump_m: float = 0.15
 
     def __post_init__(self):

@@ -568,7 +568,8 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
     get poses too instead of staying "failed".  Likewise a poor start that the track only
     recovers from later (``steady_frames``) is tracked again backwards from where the
     track holds (or from a re-initialisation after which it holds, :func:`restart_points`),
-    and kept unless that explains the silhouettes clearly worse.
+    until it meets the forward track (:func:`_track_back`), and kept unless that explains
+    the silhouettes clearly worse.
 
     ``overlap``: the next frames' silhouettes, hull and subject masks are made in a
     background thread while the tracker works on the current frame (:func:`run_ahead`);
