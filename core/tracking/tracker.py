@@ -685,11 +685,11 @@ def track(prep, model: BodyModel, config: TrackingConfig = TrackingConfig(), *, 
                 bar.set_postfix(conf=f"{s.confidence:.2f}", status=f"{s.status} (backwards)", refresh=True)
     for k in restart_points(steps, config.min_confidence, config.steady_frames if follow is None else 0,
                             jump_m=config.restart_jump_m)[:2]:
-        # the start tracked again backwards from where the track holds; kept unless it
-        # explains the silhouettes clearly worse (it joins the rest of the take without
-        # the jump of a re-initialisation)
-        # the earlier frames, tracked back until the two tracks meet (the same poses from
-        # there on: the rest is not tracked again, and an earlier restart point is tried)
+        # the start tracked again backwards from where the track holds, until the two
+        # tracks meet (the same poses from there on: the rest is not tracked again, and
+        # an earlier restart point is still tried); kept unless it explains the
+        # silhouettes clearly worse (it joins the rest of the take without the jump of a
+        # re-initialisation)
         back, met = _track_back(model, prep.rig, frames_in(frame_list[k::-1]), config, steps, k,
                                 0.5 * config.restart_jump_m)
         if back and (len(back) == k or met) and (np.mean([s.confidence for s in back])
