@@ -21,6 +21,7 @@ import bpy
 import numpy as np
 
 from ..core.animation.blender_convert import bone_name, pose_channels
+from ..core.model.body_model import SHOULDER_SEGMENTS
 from ..core.errors import MocapError
 
 __all__ = ["BakeResult", "bake_iter", "bake", "TRACK_PROP"]
@@ -117,7 +118,9 @@ def bake_iter(arm_obj, model, seq, *, take_name: str = "take", frame_start: int 
     if missing:
         raise MocapError(f"armature '{arm_obj.name}' lacks the bones {', '.join(missing)}; "
                          f"bake onto an armature made by Build Model")
-    ch = pose_channels(model, seq.root_translation, seq.rotations, rest_root)
+    shifted = bool(np.any(np.asarray(seq.shoulder_shift) != 0))
+    ch = pose_channels(model, seq.root_translation, seq.rotations, rest_root,
+                       seq.shoulder_shift if shifted else None)
     frames = (np.asarray(seq.frames, dtype=np.float64) + frame_start).astype(np.float32)
     yield 0.1, f"{len(seq)} poses converted"
 
@@ -137,6 +140,11 @@ def bake_iter(arm_obj, model, seq, *, take_name: str = "take", frame_start: int 
             for k in range(4):
                 _write(new_fcurve(path, k, bname), frames, ch.quaternion[:, b, k])
                 n_fc += 1
+            if shifted and b in SHOULDER_SEGMENTS:     # the shoulder girdle moves the arm
+                for k in range(3):
+                    _write(new_fcurve(f'pose.bones["{bname}"].location', k, bname), frames,
+                           ch.bone_location[:, b, k])
+                    n_fc += 1
             yield 0.1 + 0.8 * (b + 1) / len(names), f"bone {bname}"
     except GeneratorExit:
         ad.action = prev_action

@@ -60,6 +60,7 @@ import numpy as np
 
 from ..io.camera import Camera
 from ..errors import MocapError
+from ..model.body_model import SHOULDER_SEGMENTS
 
 __all__ = [
     "BLENDER_SENSOR_WIDTH_MM",
@@ -578,14 +579,19 @@ class PoseChannels:
     quaternion : (F, B, 4) array
         ``rotation_quaternion`` ``(w, x, y, z)`` of every bone, hemisphere-continuous
         along the frames.
+    bone_location : (F, B, 3) array
+        ``location`` of every bone in its rest frame, metres: the root's is
+        ``location``, the upper arms' carry the shoulder girdle's shift
+        (:attr:`~.body_model.Pose.shoulder_shift`), every other bone's is zero.
     """
 
     location: np.ndarray
     quaternion: np.ndarray
+    bone_location: np.ndarray = None
 
 
 def pose_channels(model, root_translation_f3, rotations_fb3,
-                  rest_root_translation=(0.0, 0.0, 0.0)) -> PoseChannels:
+                  rest_root_translation=(0.0, 0.0, 0.0), shoulder_shift_f23=None) -> PoseChannels:
     """Pose-bone channels that reproduce the model's poses on its :func:`bone_rest` armature.
 
     Parameters
@@ -594,6 +600,10 @@ def pose_channels(model, root_translation_f3, rotations_fb3,
     root_translation_f3 : (F, 3) metres
     rotations_fb3 : (F, B, 3) rotation vectors, radians (``Pose.rotations`` per frame)
     rest_root_translation : (3,) metres, as given to :func:`bone_rest`
+    shoulder_shift_f23 : (F, 2, 3) metres, optional
+        ``Pose.shoulder_shift`` per frame (trunk frame); it becomes the upper arms'
+        ``location`` (their bones are not connected to the spine, so Blender moves
+        them).
 
     Returns
     -------
@@ -609,7 +619,20 @@ def pose_channels(model, root_translation_f3, rotations_fb3,
     if len(q):
         first = q[0]
         first[first[:, 0] < 0] *= -1.0                        # start in the w >= 0 hemisphere
-    return PoseChannels(location=loc, quaternion=make_continuous(q, axis=0))
+    bone_loc = np.zeros(rv.shape[:2] + (3,))
+    bone_loc[:, 0] = loc
+    if shoulder_shift_f23 is not None:
+        sh = np.asarray(shoulder_shift_f23, dtype=np.float64)
+        if sh.shape != (tr.shape[0], 2, 3):
+            raise BlenderConvertError(f"shoulder shifts must be (frames={tr.shape[0]}, 2, 3), got {sh.shape}")
+        # a bone's location is in its rest frame; the shift is in the trunk's (its
+        # parent segment's) frame: location = B^T W_arm_rest^T W_trunk_rest shift
+        Tr = model.forward_kinematics_batch(np.asarray(rest_root_translation, dtype=np.float64).reshape(1, 3),
+                                            np.zeros((1, rv.shape[1], 3)))[0]
+        for k, seg in enumerate(SHOULDER_SEGMENTS):
+            A = BONE_FROM_SEGMENT.T @ Tr[seg, :3, :3].T @ Tr[model.segments[seg].parent, :3, :3]
+            bone_loc[:, seg] = sh[:, k] @ A.T
+    return PoseChannels(location=loc, quaternion=make_continuous(q, axis=0), bone_location=bone_loc)
 
 
 # --------------------------------------------------------------------------------------

@@ -236,5 +236,8 @@ def smooth_poses(seq, config: SmoothingConfig = SmoothingConfig()):
     rot = quats_to_rotvecs(qs)
     rot[~valid] = rv[~valid]
     tr[~valid] = np.asarray(seq.root_translation)[~valid]
-    return replace(seq, root_translation=tr, rotations=rot)
+    sh = smooth_array(np.asarray(seq.shoulder_shift).reshape(len(seq), 6), fps, config,
+                      valid=valid, frames=frames).reshape(-1, 2, 3)
+    sh[~valid] = np.asarray(seq.shoulder_shift)[~valid]
+    return replace(seq, root_translation=tr, rotations=rot, shoulder_shift=sh)
 

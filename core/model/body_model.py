@@ -55,7 +55,7 @@ from scipy.spatial.transform import Rotation
 from .rotations import rotvec_to_matrix
 from .superquadric import BodyModelError, SuperQuadric
 
-__all__ = ['BodyMesh', 'BodyModel', 'JOINTS', 'PARENTS', 'Pose', 'REST_ROTATIONS', 'SEGMENTS', 'Segment']
+__all__ = ['BodyMesh', 'BodyModel', 'JOINTS', 'PARENTS', 'Pose', 'REST_ROTATIONS', 'SEGMENTS', 'SHOULDER_SEGMENTS', 'Segment']
 
 
 # --------------------------------------------------------------------------------------
@@ -87,6 +87,9 @@ pelvis = midpoint of the hip joints; neck = base of the neck (neck segment origi
 head = centre of the head segment (its origin + z0/2 along its axis); every other joint
 is the origin of the segment it moves (shoulder = upper arm, elbow = forearm, wrist =
 hand, hip = thigh, knee = shank, ankle = foot)."""
+
+SHOULDER_SEGMENTS: tuple[int, int] = (3, 6)
+"""The segments whose joint :attr:`Pose.shoulder_shift` moves (right, left upper arm)."""
 
 _N = len(SEGMENTS)
 _SEG_INDEX = {name: i for i, name in enumerate(SEGMENTS)}
@@ -228,16 +231,25 @@ class Pose:
     rotations : (15, 3) array
         Rotation vector per segment (radians), in the segment's own frame, applied after
         its rest rotation; ``rotations[0]`` is the trunk's global rotation.
+    shoulder_shift : (2, 3) array
+        The shoulder girdle: how far the right (row 0) and left (row 1) shoulder joints
+        have moved from their rest offsets, in the trunk's frame, metres (the clavicle
+        and scapula raise and draw the shoulders forward as the arms move; a rigid trunk
+        cannot).  Zero by default.
     """
 
     root_translation: np.ndarray
     rotations: np.ndarray
+    shoulder_shift: np.ndarray = None
 
     def __post_init__(self):
         object.__setattr__(self, "root_translation",
                            _ro_array(self.root_translation, (3,), "pose root_translation"))
         object.__setattr__(self, "rotations",
                            _ro_array(self.rotations, (_N, 3), "pose rotations"))
+        shift = np.zeros((2, 3)) if self.shoulder_shift is None else self.shoulder_shift
+        object.__setattr__(self, "shoulder_shift",
+                           _ro_array(shift, (2, 3), "pose shoulder_shift"))
 
     @classmethod
     def zero(cls, root_translation=(0.0, 0.0, 0.0)) -> "Pose":
@@ -252,24 +264,30 @@ class Pose:
         i = _SEG_INDEX[segment] if isinstance(segment, str) else int(segment)
         rot = np.array(self.rotations)
         rot[i] = np.asarray(rotvec, dtype=np.float64)
-        return Pose(self.root_translation, rot)
+        return Pose(self.root_translation, rot, self.shoulder_shift)
 
     def with_translation(self, root_translation) -> "Pose":
         """A copy with the root translation (metres) replaced."""
-        return Pose(root_translation, self.rotations)
+        return Pose(root_translation, self.rotations, self.shoulder_shift)
+
+    def with_rotations(self, rotations) -> "Pose":
+        """A copy with all (15, 3) rotation vectors (radians) replaced."""
+        return Pose(self.root_translation, rotations, self.shoulder_shift)
 
     def __eq__(self, other) -> bool:
         if not isinstance(other, Pose):
             return NotImplemented
         return (np.array_equal(self.root_translation, other.root_translation)
-                and np.array_equal(self.rotations, other.rotations))
+                and np.array_equal(self.rotations, other.rotations)
+                and np.array_equal(self.shoulder_shift, other.shoulder_shift))
 
     __hash__ = None
 
     def to_dict(self) -> dict:
         return {"root_translation": [float(v) for v in self.root_translation],
                 "rotations": {name: [float(v) for v in self.rotations[i]]
-                              for i, name in enumerate(SEGMENTS)}}
+                              for i, name in enumerate(SEGMENTS)},
+                "shoulder_shift": [[float(v) for v in row] for row in self.shoulder_shift]}
 
     @classmethod
     def from_dict(cls, data: Mapping) -> "Pose":
@@ -280,7 +298,7 @@ class Pose:
                 if missing:
                     raise BodyModelError(f"pose rotations lack segments {missing}")
                 rots = [rots[n] for n in SEGMENTS]
-            return cls(data["root_translation"], rots)
+            return cls(data["root_translation"], rots, data.get("shoulder_shift"))
         except KeyError as exc:
             raise BodyModelError(f"pose is missing the key {exc}; expected "
                                  "root_translation and rotations") from None
@@ -447,13 +465,15 @@ class BodyModel:
 
     # ---- kinematics ------------------------------------------------------------------
 
-    def forward_kinematics_batch(self, root_translation, rotations) -> np.ndarray:
+    def forward_kinematics_batch(self, root_translation, rotations, shoulder_shift=None) -> np.ndarray:
         """World transforms of every segment for a batch of poses.
 
         Parameters
         ----------
         root_translation : (B, 3) array, metres
         rotations : (B, 15, 3) rotation vectors, radians
+        shoulder_shift : (B, 2, 3) array, metres, optional
+            :attr:`Pose.shoulder_shift` per pose (zero when not given).
 
         Returns
         -------
@@ -467,10 +487,20 @@ class BodyModel:
         o = np.empty((B, _N, 3))
         W[:, 0] = local[:, 0]
         o[:, 0] = tr + self._offsets[0]
+        shift = None if shoulder_shift is None else \
+            np.asarray(shoulder_shift, dtype=np.float64).reshape(-1, 2, 3)
+        if shift is not None and not np.any(shift):
+            shift = None                            # the rigid trunk, computed as it always was
         for i in range(1, _N):
             p = PARENTS[i]
             W[:, i] = W[:, p] @ local[:, i]
-            o[:, i] = o[:, p] + W[:, p] @ self._offsets[i]
+            off = self._offsets[i]
+            if shift is not None and i in SHOULDER_SEGMENTS:
+                off = off + shift[:, SHOULDER_SEGMENTS.index(i)]
+            if off.ndim == 2:                                  # (B, 3): a shifted shoulder
+                o[:, i] = o[:, p] + np.einsum("bij,bj->bi", W[:, p], off)
+            else:
+                o[:, i] = o[:, p] + W[:, p] @ off
         T = np.zeros((B, _N, 4, 4))
         T[:, :, :3, :3] = W
         T[:, :, :3, 3] = o
@@ -480,7 +510,7 @@ class BodyModel:
     def forward_kinematics(self, pose: Pose) -> np.ndarray:
         """(15, 4, 4) world transforms (segment frame -> world) for one pose."""
         return self.forward_kinematics_batch(pose.root_translation[None],
-                                             pose.rotations[None])[0]
+                                             pose.rotations[None], pose.shoulder_shift[None])[0]
 
     def joints_from_transforms(self, T) -> np.ndarray:
         """Joint centres (:data:`JOINTS` order) from (..., 15, 4, 4) transforms.
@@ -498,10 +528,11 @@ class BodyModel:
         """(15, 3) world joint centres in :data:`JOINTS` order, metres."""
         return self.joints_from_transforms(self.forward_kinematics(pose))
 
-    def joints_batch(self, root_translation, rotations) -> np.ndarray:
-        """(B, 15, 3) joint centres for (B, 3) translations and (B, 15, 3) rotations."""
+    def joints_batch(self, root_translation, rotations, shoulder_shift=None) -> np.ndarray:
+        """(B, 15, 3) joint centres for (B, 3) translations, (B, 15, 3) rotations and
+        optional (B, 2, 3) shoulder shifts."""
         return self.joints_from_transforms(
-            self.forward_kinematics_batch(root_translation, rotations))
+            self.forward_kinematics_batch(root_translation, rotations, shoulder_shift))
 
     # ---- geometry --------------------------------------------------------------------
 

@@ -17,16 +17,20 @@ reads in milliseconds)::
       "flags": [[], ["touching"], ...],  # optional, per frame: a list of flag names
                                          # (FLAGS; "touching": another person touches
                                          # the subject), empty when none
-      "contacts": {"r_foot": [0, 1, ...], "l_foot": [...]}
+      "contacts": {"r_foot": [0, 1, ...], "l_foot": [...]},
                                          # optional, per foot (CONTACT_FEET) and frame:
                                          # 1 = the foot is planted (core.animation.contacts)
+      "shoulder_shift": [[[x, y, z], [x, y, z]], ...]
+                                         # optional, per frame: the right and left
+                                         # shoulders' shift from rest, trunk frame, metres
     }
 
-``flags`` and ``contacts`` were added without a version change: readers that do not
-know them ignore them, and files without them read as none (``PoseSequence.flags`` /
-``PoseSequence.contacts`` None).
+``flags``, ``contacts`` and ``shoulder_shift`` were added without a version change:
+readers that do not know them ignore them, and files without them read as none
+(``PoseSequence.flags`` / ``PoseSequence.contacts`` None, shoulder shifts zero).
 
-``root_translation`` and ``rotations`` are :class:`~.body_model.Pose` fields per frame.
+``root_translation``, ``rotations`` and ``shoulder_shift`` are
+:class:`~.body_model.Pose` fields per frame.
 Every problem raises :class:`PosesError` naming the file and what is wrong.
 """
 from __future__ import annotations
@@ -85,6 +89,8 @@ class PoseSequence:
         Per-frame flags, each among :data:`FLAGS` (None when not given).
     contacts : (F, 2) bool array, optional
         Foot contacts per frame, :data:`CONTACT_FEET` order (None when not given).
+    shoulder_shift : (F, 2, 3) array
+        :attr:`Pose.shoulder_shift` per frame, metres (zeros when not given).
     """
 
     frames: np.ndarray
@@ -95,6 +101,7 @@ class PoseSequence:
     status: tuple | None = None
     flags: tuple | None = None
     contacts: np.ndarray | None = None
+    shoulder_shift: np.ndarray | None = None
 
     def __post_init__(self):
         fr = np.asarray(self.frames)
@@ -112,7 +119,11 @@ class PoseSequence:
             raise PosesError(f"root_translation must be ({n}, 3) for {n} frames, got {tr.shape}")
         if rv.shape != (n, len(SEGMENTS), 3):
             raise PosesError(f"rotations must be ({n}, {len(SEGMENTS)}, 3), got {rv.shape}")
-        if not (np.all(np.isfinite(tr)) and np.all(np.isfinite(rv))):
+        sh = np.zeros((n, 2, 3)) if self.shoulder_shift is None else \
+            np.asarray(self.shoulder_shift, dtype=np.float64)
+        if sh.shape != (n, 2, 3):
+            raise PosesError(f"shoulder_shift must be ({n}, 2, 3), got {sh.shape}")
+        if not (np.all(np.isfinite(tr)) and np.all(np.isfinite(rv)) and np.all(np.isfinite(sh))):
             raise PosesError("pose sequence contains NaN or infinite values")
         conf = np.ones(n) if self.confidence is None else np.asarray(self.confidence, dtype=np.float64)
         if conf.shape != (n,):
@@ -151,7 +162,8 @@ class PoseSequence:
             c = c.astype(bool)
             c.setflags(write=False)
             object.__setattr__(self, "contacts", c)
-        for name, arr in (("frames", fr), ("root_translation", tr), ("rotations", rv), ("confidence", conf)):
+        for name, arr in (("frames", fr), ("root_translation", tr), ("rotations", rv), ("confidence", conf),
+                          ("shoulder_shift", sh)):
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
         object.__setattr__(self, "fps", fps)
@@ -161,7 +173,7 @@ class PoseSequence:
 
     def pose(self, i: int) -> Pose:
         """The :class:`Pose` of the i-th entry (not take frame ``i``)."""
-        return Pose(self.root_translation[i], self.rotations[i])
+        return Pose(self.root_translation[i], self.rotations[i], self.shoulder_shift[i])
 
     @property
     def contiguous(self) -> bool:
@@ -180,7 +192,8 @@ class PoseSequence:
                    np.stack([p.rotations for p in poses]),
                    None if confidence is None else np.asarray(confidence), fps,
                    None if status is None else tuple(status),
-                   None if flags is None else tuple(flags))
+                   None if flags is None else tuple(flags),
+                   shoulder_shift=np.stack([p.shoulder_shift for p in poses]))
 
     def flagged(self, name: str) -> np.ndarray:
         """(F,) bool: the frames carrying flag ``name`` (all False without flags)."""
@@ -205,6 +218,8 @@ def write_poses_json(path, seq: PoseSequence) -> Path:
         data["flags"] = [list(v) for v in seq.flags]
     if seq.contacts is not None:
         data["contacts"] = {foot: [int(v) for v in seq.contacts[:, k]] for k, foot in enumerate(CONTACT_FEET)}
+    if np.any(seq.shoulder_shift != 0):
+        data["shoulder_shift"] = seq.shoulder_shift.tolist()
     return atomic_write_text(path, json.dumps(data, separators=(",", ":")) + "\n")
 
 
@@ -239,7 +254,9 @@ def read_poses_json(path) -> PoseSequence:
                             data.get("fps", 30.0),
                             None if data.get("status") is None else tuple(data["status"]),
                             None if data.get("flags") is None else data["flags"],
-                            _contacts(data.get("contacts")))
+                            _contacts(data.get("contacts")),
+                            None if data.get("shoulder_shift") is None
+                            else np.asarray(data["shoulder_shift"], dtype=float))
     except PosesError as exc:
         raise PosesError(f"{path}: {exc}") from None
     except (TypeError, ValueError) as exc:

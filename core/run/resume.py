@@ -60,6 +60,11 @@ def model_for_run(prep, cfg, ckpt, staging, *, model_path=None, resume: bool = F
     return model, prep, info
 
 
+def _shift(rec) -> np.ndarray:
+    """A checkpoint record's shoulder shifts (records written before the girdle: none)."""
+    return np.asarray(rec["shoulder_shift"]) if "shoulder_shift" in rec else np.zeros((2, 3))
+
+
 def track_resumable(prep, model, cfg, ckpt, progress):
     """Track the take chunk by chunk through the checkpoint (``ckpt``: its chunks of
     frames); returns (TrackResult, frames taken from the checkpoint)."""
@@ -71,7 +76,7 @@ def track_resumable(prep, model, cfg, ckpt, progress):
     t0 = time.perf_counter()
 
     def pose_of(rec):
-        return Pose(rec["root_translation"], rec["rotations"])
+        return Pose(rec["root_translation"], rec["rotations"], _shift(rec))
 
     def process(chunk, previous):
         # the chunk goes on from the last two poses before it (the tracker's pose and
@@ -92,12 +97,14 @@ def track_resumable(prep, model, cfg, ckpt, progress):
         except TrackingError:                # no first pose anywhere in this chunk
             standing = model.standing_pose()
             return [{"root_translation": standing.root_translation, "rotations": standing.rotations,
+                     "shoulder_shift": standing.shoulder_shift,
                      "confidence": np.float64(0.0), "status": np.str_("failed"), "touching": np.bool_(False),
                      "joints": np.full((len(SEGMENTS), 3), np.nan), "seconds": np.float64(0.0)}
                     for _ in chunk]
         wall = float(r.timings.get("wall", 0.0)) / len(chunk)
         flags = r.poses.flags or ((),) * len(chunk)
         return [{"root_translation": r.poses.root_translation[i], "rotations": r.poses.rotations[i],
+                 "shoulder_shift": r.poses.shoulder_shift[i],
                  "confidence": np.float64(r.confidence[i]), "status": np.str_(r.status[i]),
                  "touching": np.bool_("touching" in flags[i]),
                  "joints": r.joints[i], "seconds": np.float64(wall)} for i in range(len(chunk))]
@@ -121,10 +128,11 @@ def track_resumable(prep, model, cfg, ckpt, progress):
         src.append(last)
     tr = np.stack([recs[j]["root_translation"] for j in src])
     rot = np.stack([recs[j]["rotations"] for j in src])
+    shift = np.stack([_shift(recs[j]) for j in src])
     conf = np.array([float(r["confidence"]) for r in recs])
     joints = np.stack([r["joints"] for r in recs])
     flags = tuple(("touching",) if bool(r["touching"]) else () for r in recs)
     seq = PoseSequence(np.asarray(frames), tr, rot, conf, fps=prep.take.fps, status=status,
-                       flags=flags if any(flags) else None)
+                       flags=flags if any(flags) else None, shoulder_shift=shift)
     timings = {"frames": n, "wall": float(sum(float(r["seconds"]) for r in recs)) or (time.perf_counter() - t0)}
     return TrackResult(seq, joints, conf, status, timings), resumed

@@ -117,13 +117,13 @@ def finish_poses(model, res, config: Config | None):
     if config.smoothing.enabled:
         seq = smooth_poses(seq, config.smoothing)
     if config.contacts.enabled:
-        J = model.joints_batch(seq.root_translation, seq.rotations)
+        J = model.joints_batch(seq.root_translation, seq.rotations, seq.shoulder_shift)
         J[~valid] = np.nan
         contacts = detect_contacts(J, seq.fps, config.contacts, up_axis=1 if config.take.up_axis == "y" else 2)
         if config.contacts.lock_feet:
             seq = lock_feet(model, seq, contacts, config.contacts, valid=valid)
         seq = replace(seq, contacts=contacts)
-    joints = model.joints_batch(seq.root_translation, seq.rotations)
+    joints = model.joints_batch(seq.root_translation, seq.rotations, seq.shoulder_shift)
     joints[~np.all(np.isfinite(np.asarray(res.joints)), axis=(1, 2))] = np.nan
     return replace(res, poses=seq, joints=joints)
 

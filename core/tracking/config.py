@@ -72,6 +72,17 @@ class TrackingConfig:
     #: motion prior: whitened residual per radian (and per 0.1 m) of departure from the
     #: prediction (correction) or from the pose at t (prediction)
     prior_weight: float = 3.0
+    #: the shoulder girdle: let each shoulder joint move from its rest place in the
+    #: trunk (Pose.shoulder_shift), as the clavicle and scapula move it when the arms
+    #: rise or reach; off = a rigid trunk (the paper's model, the default: see
+    #: mocap.toml for what it measured)
+    shoulder_girdle: bool = False
+    #: the girdle's prior: standard deviation of each shoulder's shift about its rest
+    #: up-down (the shoulder rises some 5-10 cm with the arm overhead), forward-back and
+    #: sideways (the clavicle keeps the shoulder's distance from the sternum), metres
+    shoulder_shift_sd_m: float = 0.03
+    shoulder_shift_forward_sd_m: float = 0.01
+    shoulder_shift_lateral_sd_m: float = 0.01
     #: below this confidence (mean silhouette IoU) a frame is re-initialised or failed
     min_confidence: float = 0.7
     #: try the bottom-up stages when the confidence drops
@@ -167,6 +178,9 @@ class TrackingConfig:
             raise ConfigError("[tracking] iteration counts must be >= 0")
         if self.prior_weight < 0 or self.coverage_weight < 0:
             raise ConfigError("[tracking] weights must be >= 0")
+        for k in ("shoulder_shift_sd_m", "shoulder_shift_forward_sd_m", "shoulder_shift_lateral_sd_m"):
+            if not getattr(self, k) > 0:
+                raise ConfigError(f"[tracking] {k} must be > 0, got {getattr(self, k)}")
         if not 0 <= self.min_confidence <= 1:
             raise ConfigError(f"[tracking] min_confidence must be in [0, 1], got {self.min_confidence}")
         if not 0 <= self.velocity_prior <= 1.5:

@@ -277,8 +277,8 @@ def pose_with_limb(model: BodyModel, pose: Pose, limb: tuple, elbow_w3, wrist_w3
         Wp = T[parent, :3, :3]
         local = (Wp @ model.segments[seg].rest).T @ W_new
         rot[seg] = Rotation.from_matrix(local).as_rotvec()
-        T = model.forward_kinematics(Pose(np.asarray(pose.root_translation, float), rot))
-    return Pose(np.asarray(pose.root_translation, dtype=np.float64), rot)
+        T = model.forward_kinematics(pose.with_rotations(rot))
+    return pose.with_rotations(rot)
 
 
 def improve_limbs(tracker, pose: Pose, conf: float, reg, mm, terms, masks, frame: int, voxels, *,
@@ -388,7 +388,7 @@ def turn_limbs(tracker, pose: Pose, conf: float, reg, mm, terms, masks, frame: i
         for turn in turns:
             rot = np.array(pose.rotations, float, copy=True)
             rot[seg] = (base * turn).as_rotvec()
-            cand = Pose(np.asarray(pose.root_translation, float), rot)
+            cand = pose.with_rotations(rot)
             best = _better_candidate(tracker, cand, conf, best, terms, masks, cfg.limb_search_iterations)
         if best is not None:
             pose, conf, rendered = best
@@ -405,7 +405,7 @@ def pose_with_trunk_turned(model: BodyModel, pose: Pose, angle_rad: float) -> Po
     rot = np.array(pose.rotations, dtype=np.float64, copy=True)
     J = model.joints(pose)
     rot[0] = (Rotation.from_rotvec(rot[0]) * Rotation.from_rotvec([0.0, 0.0, float(angle_rad)])).as_rotvec()
-    out = Pose(np.asarray(pose.root_translation, dtype=np.float64), rot)
+    out = pose.with_rotations(rot)
     for leg, side in (("r_leg", "r"), ("l_leg", "l")):
         out = pose_with_limb(model, out, LIMBS[leg], J[JOINTS.index(f"{side}_knee")],
                              J[JOINTS.index(f"{side}_ankle")])

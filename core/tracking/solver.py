@@ -9,7 +9,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..model.body_model import SEGMENTS, BodyModel, Pose
-from .cues import N_PARAMS, CameraRegistration, PosedModel, SurfaceSamples, apply_increment
+from .cues import N_PARAMS, N_ROT_END, CameraRegistration, PosedModel, SurfaceSamples, apply_increment
 from ..model.render import rasterize, vertex_normals
 from .config import TrackingConfig
 
@@ -171,43 +171,62 @@ def pose_confidence(model_masks_c, masks_c, projector=None, posed=None, samples=
 
 
 def pose_offset(ref: Pose, pose: Pose) -> np.ndarray:
-    """The increments (48,) that move ``ref`` to ``pose``."""
+    """The increments (54,) that move ``ref`` to ``pose``."""
     d = np.empty(N_PARAMS)
     d[:3] = pose.root_translation - ref.root_translation
-    d[3:] = (Rotation.from_rotvec(np.array(ref.rotations)).inv() * Rotation.from_rotvec(np.array(pose.rotations))).as_rotvec().reshape(-1)
+    d[3:N_ROT_END] = (Rotation.from_rotvec(np.array(ref.rotations)).inv()
+                      * Rotation.from_rotvec(np.array(pose.rotations))).as_rotvec().reshape(-1)
+    d[N_ROT_END:] = (pose.shoulder_shift - ref.shoulder_shift).reshape(-1)
     return d
 
 
 def solve_pose(model: BodyModel, pose: Pose, terms, ref: Pose, cfg: TrackingConfig, iterations: int) -> Pose:
     """Robust Gauss-Newton (Levenberg-Marquardt damped) on the terms' residuals plus the
-    motion prior towards ``ref``."""
+    motion prior towards ``ref`` and the shoulder girdle's prior towards its rest.
+
+    The shoulder shifts are free only with ``cfg.shoulder_girdle``; their prior is a
+    Gaussian about the rest (zero shift) of ``cfg.shoulder_shift_lateral_sd_m``,
+    ``cfg.shoulder_shift_forward_sd_m`` and ``cfg.shoulder_shift_sd_m`` along the
+    trunk's x, y and z, and the motion prior holds them like the root translation."""
     pw = np.full(N_PARAMS, cfg.prior_weight)
     pw[:3] = cfg.prior_weight * 10.0  # per 0.1 m
+    pw[N_ROT_END:] = cfg.prior_weight * 10.0
     pw2 = pw ** 2
+    girdle = bool(cfg.shoulder_girdle)
+    P = N_PARAMS if girdle else N_ROT_END           # without a girdle the shifts stay put
+    sd = np.tile([cfg.shoulder_shift_lateral_sd_m, cfg.shoulder_shift_forward_sd_m, cfg.shoulder_shift_sd_m], 2)
+    rest_w2 = 1.0 / sd ** 2
     for _ in range(iterations):
         posed = PosedModel.of(model, pose)
-        H = np.zeros((N_PARAMS, N_PARAMS))
-        g = np.zeros(N_PARAMS)
+        H = np.zeros((P, P))
+        g = np.zeros(P)
         for t in terms:
             r, J = t.residuals(posed)
             if r.size == 0:
                 continue
+            if J.shape[1] != P:
+                J = np.ascontiguousarray(J[:, :P])
             a = np.abs(r)
             w = np.where(a <= t.huber, 1.0, t.huber / np.maximum(a, 1e-12))
             Jw = J * w[:, None]
             H += J.T @ Jw
             g += Jw.T @ r
-        off = pose_offset(ref, pose)
-        H[np.diag_indices(N_PARAMS)] += pw2 + 1e-6 + 1e-3 * np.diag(H)
-        g += pw2 * off
+        off = pose_offset(ref, pose)[:P]
+        H[np.diag_indices(P)] += pw2[:P] + 1e-6 + 1e-3 * np.diag(H)
+        g += pw2[:P] * off
+        if girdle:                                   # the girdle's prior towards its rest
+            sh = np.arange(N_ROT_END, N_PARAMS)
+            H[sh, sh] += rest_w2
+            g[N_ROT_END:] += rest_w2 * pose.shoulder_shift.reshape(-1)
         try:
-            delta = -np.linalg.solve(H, g)
+            delta = np.zeros(N_PARAMS)
+            delta[:P] = -np.linalg.solve(H, g)
         except np.linalg.LinAlgError:
             break
         # trust region: at most 0.25 rad per rotation and 0.1 m of translation per iteration
-        rot = delta[3:].reshape(-1, 3)
+        rot = delta[3:N_ROT_END].reshape(-1, 3)
         n = np.linalg.norm(rot, axis=1, keepdims=True)
-        delta[3:] = (rot * np.minimum(1.0, 0.25 / np.maximum(n, 1e-12))).reshape(-1)
+        delta[3:N_ROT_END] = (rot * np.minimum(1.0, 0.25 / np.maximum(n, 1e-12))).reshape(-1)
         nt = np.linalg.norm(delta[:3])
         if nt > 0.1:
             delta[:3] *= 0.1 / nt

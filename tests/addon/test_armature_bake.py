@@ -146,6 +146,29 @@ def test_bake_keys_every_frame_and_reproduces_the_poses(ext, built):
         np.testing.assert_allclose(world, ref, atol=5e-5)
 
 
+def test_bake_moves_the_arms_with_the_shoulder_girdle(ext, built):
+    import bpy
+
+    model, arm_obj, _ = built
+    n = 10
+    tr, rv = ext.smooth_motion(n, seed=5)
+    shift = np.random.default_rng(6).normal(scale=0.03, size=(n, 2, 3))
+    seq = ext.poses.PoseSequence(np.arange(n), tr, rv, None, fps=30.0, shoulder_shift=shift)
+    res = ext.bake.bake(arm_obj, model, seq, take_name="reach", frame_start=1,
+                        rest_root=ext.armature.rest_root_of(arm_obj), scene=bpy.context.scene)
+    assert res.fcurves == 15 * 4 + 3 + 2 * 3          # the upper arms' locations are keyed
+    order = [arm_obj.pose.bones.find(ext.blender_convert.bone_name(s.name)) for s in model.segments]
+    for k in (0, 4, n - 1):
+        bpy.context.scene.frame_set(k + 1)
+        T = model.forward_kinematics(seq.pose(k))
+        P = _world_matrices(arm_obj)[order]
+        np.testing.assert_allclose(P[:, :3, 3], T[:, :3, 3], atol=2e-5)
+        np.testing.assert_allclose(P[:, :3, :3], T[:, :3, :3] @ ext.blender_convert.BONE_FROM_SEGMENT, atol=2e-5)
+    # and the elbows are where the shifted shoulders put them, not where a rigid trunk would
+    rigid = model.forward_kinematics(ext.body_model.Pose(tr[n - 1], rv[n - 1]))
+    assert np.linalg.norm(P[4, :3, 3] - rigid[4, :3, 3]) > 0.01
+
+
 def test_second_take_gets_its_own_track(ext, built):
     model, arm_obj, _ = built
     rest = ext.armature.rest_root_of(arm_obj)

@@ -4,14 +4,15 @@ The tracker (:mod:`mocap.core.tracking`) estimates the pose at t+1 from the pose
 two stages: a *prediction* from the motion between the images at t and t+1 (the pixel
 displacement of every segment's mask), and a *correction* from the spatial cues at t+1
 (silhouettes and the per-segment motion residue).  Both stages minimise a sum of
-squared residuals over the 48 pose increments (root translation, 15 rotation vectors) by
+squared residuals over the 54 pose increments (root translation, 15 rotation vectors, the
+two shoulders' shifts) by
 Gauss-Newton, so a cue is anything that, for one frame, turns a posed model into
 residuals and their Jacobians:
 
 * a :class:`Cue` subclass, registered with :func:`register_cue`, names its ``stage``
   (``"predict"`` or ``"correct"``) and builds, once per frame, a :class:`CueTerm` from
   the :class:`FrameData` (images, masks, the pixels registered to segments at t, ...);
-* :meth:`CueTerm.residuals` maps a :class:`PosedModel` to ``(r (M,), J (M, 48))``,
+* :meth:`CueTerm.residuals` maps a :class:`PosedModel` to ``(r (M,), J (M, 54))``,
   already divided by the cue's noise scale, so terms of different cues add up; robust
   (Huber) weighting is the solver's, with the term's ``huber`` threshold.
 
@@ -21,9 +22,12 @@ the cues a run uses.
 
 Pose increments: ``delta[0:3]`` moves the root in world metres; ``delta[3 + 3 i: 6 + 3 i]``
 rotates segment i about its own axes at its joint (the local rotation becomes
-``expm(r_i) expm(delta_i)``).  The derivative of a world point X on segment s with
-respect to segment j's increment (j an ancestor of s, or s itself) is
-``(W_j e_k) x (X - o_j)``, with ``W_j`` the segment's world rotation and ``o_j`` its joint.
+``expm(r_i) expm(delta_i)``); ``delta[48:51]`` and ``delta[51:54]`` add to the right and
+left :attr:`~mocap.core.model.body_model.Pose.shoulder_shift` (trunk frame, metres).  The
+derivative of a world point X on segment s with respect to segment j's increment (j an
+ancestor of s, or s itself) is ``(W_j e_k) x (X - o_j)``, with ``W_j`` the segment's world
+rotation and ``o_j`` its joint; with respect to a shoulder's shift it is the trunk's
+rotation ``W_0`` for every point of that arm.
 """
 from __future__ import annotations
 
@@ -34,16 +38,18 @@ from typing import ClassVar
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ...model.body_model import PARENTS, SEGMENTS, BodyModel, Pose
+from ...model.body_model import PARENTS, SEGMENTS, SHOULDER_SEGMENTS, BodyModel, Pose
 
 __all__ = [
-    "N_PARAMS", "Cue", "CueTerm", "FrameData", "CameraRegistration", "SurfaceSamples",
+    "N_PARAMS", "N_ROT_END", "Cue", "CueTerm", "FrameData", "CameraRegistration", "SurfaceSamples",
     "PosedModel", "project_jacobian", "RigProjector", "apply_increment", "register_cue", "make_cue",
     "available_cues", "CHAINS_OF",
 ]
 
-#: Number of pose parameters the solver works on: root translation (3) + 15 x 3 rotations.
-N_PARAMS = 3 + 3 * len(SEGMENTS)
+#: Number of pose parameters the solver works on: root translation (3) + 15 x 3 rotations
+#: + the two shoulders' shifts (2 x 3).
+N_ROT_END = 3 + 3 * len(SEGMENTS)
+N_PARAMS = N_ROT_END + 3 * len(SHOULDER_SEGMENTS)
 
 
 def _chains() -> tuple[tuple[int, ...], ...]:
@@ -59,6 +65,19 @@ def _chains() -> tuple[tuple[int, ...], ...]:
 
 #: For each segment, the segments from the root down to it (those whose rotation moves it).
 CHAINS_OF: tuple[tuple[int, ...], ...] = _chains()
+#: For each segment, the shoulder (0 right, 1 left) whose shift moves it, or -1.
+_SHOULDER_OF = np.array([next((k for k, sh in enumerate(SHOULDER_SEGMENTS) if sh in c), -1)
+                         for c in CHAINS_OF], dtype=np.int64)
+
+
+def _add_shoulder_columns(dX, s, W0):
+    """Write the shoulder-shift columns of ``dX`` (N, 3, P): the trunk's rotation ``W0``
+    for each point of an arm."""
+    side = _SHOULDER_OF[s]
+    for k in range(len(SHOULDER_SEGMENTS)):
+        rows = np.flatnonzero(side == k)
+        if rows.size:
+            dX[rows, :, N_ROT_END + 3 * k:N_ROT_END + 3 * k + 3] = W0
 # chains padded by repeating the segment itself (a repeated column is written twice with
 # the same value)
 _CHAIN_TABLE = np.array([list(c) + [c[-1]] * (max(map(len, CHAINS_OF)) - len(c)) for c in CHAINS_OF],
@@ -141,7 +160,8 @@ class PosedModel:
         Returns
         -------
         X : (N, 3) array, metres
-        dX : (N, 3, 48) array: metres per metre (translation) or per radian (rotations).
+        dX : (N, 3, 54) array: metres per metre (translation, shoulder shifts) or per
+            radian (rotations).
         """
         s = np.asarray(segment_n, dtype=np.int64)
         N = len(s)
@@ -168,6 +188,7 @@ class PosedModel:
                 dX[r, 0, col] = ay[:, c] * dz[:, c] - az[:, c] * dy[:, c]
                 dX[r, 1, col] = az[:, c] * dx[:, c] - ax[:, c] * dz[:, c]
                 dX[r, 2, col] = ax[:, c] * dy[:, c] - ay[:, c] * dx[:, c]
+        _add_shoulder_columns(dX, s, W[0])
         return X, dX
 
     def world_jacobian_reference(self, segment_n, local_n3) -> tuple[np.ndarray, np.ndarray]:
@@ -194,6 +215,7 @@ class PosedModel:
         flat = ((np.arange(N)[:, None, None, None] * 3 + np.arange(3)[None, None, :, None]) * N_PARAMS
                 + cols[:, :, None, :])
         dX.reshape(-1)[flat.reshape(-1)] = cr.reshape(-1)
+        _add_shoulder_columns(dX, s, W[0])
         return X, dX
 
 
@@ -366,8 +388,11 @@ def apply_increment(pose: Pose, delta_p) -> Pose:
     """The pose moved by the increments ``delta`` (see the module docstring)."""
     d = np.asarray(delta_p, dtype=np.float64)
     tr = pose.root_translation + d[:3]
-    rot = (Rotation.from_rotvec(np.array(pose.rotations)) * Rotation.from_rotvec(d[3:].reshape(-1, 3))).as_rotvec()
-    return Pose(tr, rot)
+    rot = (Rotation.from_rotvec(np.array(pose.rotations))
+           * Rotation.from_rotvec(d[3:N_ROT_END].reshape(-1, 3))).as_rotvec()
+    shift = pose.shoulder_shift + d[N_ROT_END:N_PARAMS].reshape(-1, 3) if d.size > N_ROT_END \
+        else pose.shoulder_shift
+    return Pose(tr, rot, shift)
 
 
 # ---------------------------------------------------------------------- frame data
@@ -462,7 +487,7 @@ class CueTerm(abc.ABC):
 
     @abc.abstractmethod
     def residuals(self, posed: PosedModel) -> tuple[np.ndarray, np.ndarray]:
-        """Return whitened residuals ``r (M,)`` and ``J = dr / d delta (M, 48)``."""
+        """Return whitened residuals ``r (M,)`` and ``J = dr / d delta (M, 54)``."""
 
     def restart(self) -> None:
         """Forget what earlier calls left (e.g. correspondences kept between iterations):

@@ -288,14 +288,17 @@ def test_bone_rest_of_default_model(model):
     np.testing.assert_allclose(th[:, 0], [1, 0, 0], atol=1e-12)
 
 
-def _blender_pose_eval(br: bc.BoneRest, loc, quat):
-    """Blender's pose evaluation: P_i = P_parent @ B_parent^-1 @ B_i @ T(loc_i) R(q_i)."""
+def _blender_pose_eval(br: bc.BoneRest, loc, quat, bone_loc=None):
+    """Blender's pose evaluation: P_i = P_parent @ B_parent^-1 @ B_i @ T(loc_i) R(q_i)
+    (``loc`` the root's, ``bone_loc`` (B, 3) every unconnected bone's)."""
     n = len(br.names)
     R = bc.quaternions_to_matrices(quat)
     P = np.zeros((n, 4, 4))
     for i in range(n):
         basis = np.eye(4)
         basis[:3, :3] = R[i]
+        if bone_loc is not None and not br.connected[i]:
+            basis[:3, 3] = bone_loc[i]
         if i == 0:
             basis[:3, 3] = loc
             P[i] = br.matrices[i] @ basis
@@ -316,6 +319,26 @@ def test_pose_channels_reproduce_forward_kinematics(model):
         P = _blender_pose_eval(br, ch.location[f], ch.quaternion[f])
         np.testing.assert_allclose(P[:, :3, 3], T[f, :, :3, 3], atol=1e-12)
         np.testing.assert_allclose(P[:, :3, :3], T[f, :, :3, :3] @ bc.BONE_FROM_SEGMENT, atol=1e-12)
+
+
+def test_pose_channels_move_the_upper_arms_by_the_shoulder_shift(model):
+    rest_root = model.standing_pose().root_translation
+    br = bc.bone_rest(model, rest_root)
+    tr, rv = _random_poses(model, 12, seed=3)
+    shift = np.random.default_rng(4).normal(scale=0.04, size=(12, 2, 3))
+    ch = bc.pose_channels(model, tr, rv, rest_root, shift)
+    assert ch.bone_location.shape == (12, 15, 3)
+    moved = [i for i in range(15) if np.any(ch.bone_location[:, i] != 0)]
+    assert moved == [0, 3, 6]                      # the root and the two upper arms
+    T = model.forward_kinematics_batch(tr, rv, shift)
+    T0 = model.forward_kinematics_batch(tr, rv)
+    assert np.abs(T[:, 4, :3, 3] - T0[:, 4, :3, 3]).max() > 0.01   # the shift moves the elbows
+    for f in range(12):
+        P = _blender_pose_eval(br, ch.location[f], ch.quaternion[f], ch.bone_location[f])
+        np.testing.assert_allclose(P[:, :3, 3], T[f, :, :3, 3], atol=1e-12)
+        np.testing.assert_allclose(P[:, :3, :3], T[f, :, :3, :3] @ bc.BONE_FROM_SEGMENT, atol=1e-12)
+    with pytest.raises(bc.MocapError):
+        bc.pose_channels(model, tr, rv, rest_root, shift[:, :1])
 
 
 def test_pose_channels_are_continuous(model):

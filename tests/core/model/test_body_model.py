@@ -663,3 +663,29 @@ def test_trunk_and_neck_angle_signs():
     # trunk rotation +: turning to the subject's left, the left shoulder moves back (+Y)
     mv = _moved(m, p, "l_shoulder", ("trunk", [0, 0, 0.3]))
     assert mv[1] > 0
+
+
+def test_shoulder_shift_moves_each_arm_in_the_trunk_frame_and_nothing_else():
+    model = default_model(1.75)
+    rng = np.random.default_rng(5)
+    rot = rng.normal(scale=0.5, size=(15, 3))
+    rigid = Pose(np.array([0.3, -0.2, 0.9]), rot)
+    shift = np.array([[0.01, -0.02, 0.04], [0.0, 0.03, -0.01]])
+    moved = Pose(rigid.root_translation, rot, shift)
+    T0, T1 = model.forward_kinematics(rigid), model.forward_kinematics(moved)
+    W_trunk = T0[S["trunk"], :3, :3]
+    for side, segs in ((0, ("r_upper_arm", "r_forearm", "r_hand")), (1, ("l_upper_arm", "l_forearm", "l_hand"))):
+        for name in segs:                      # the whole arm moves rigidly by the trunk-frame shift
+            np.testing.assert_allclose(T1[S[name], :3, 3] - T0[S[name], :3, 3], W_trunk @ shift[side], atol=1e-12)
+            np.testing.assert_array_equal(T1[S[name], :3, :3], T0[S[name], :3, :3])
+    others = [i for i in range(15) if SEGMENTS[i].split("_")[-1] not in ("arm", "forearm", "hand")]
+    np.testing.assert_array_equal(T1[others], T0[others])
+    # the batch call, the pose's dict round trip and equality carry it
+    Tb = model.forward_kinematics_batch(rigid.root_translation[None], rot[None], shift[None])[0]
+    np.testing.assert_array_equal(Tb, T1)
+    assert Pose.from_dict(moved.to_dict()) == moved and moved != rigid
+    assert Pose.from_dict({"root_translation": [0, 0, 0], "rotations": rot.tolist()}).shoulder_shift.sum() == 0
+    np.testing.assert_array_equal(moved.with_rotation(3, [0.1, 0, 0]).shoulder_shift, shift)
+    np.testing.assert_array_equal(moved.with_translation([0, 0, 1]).shoulder_shift, shift)
+    with pytest.raises(BodyModelError, match="shoulder_shift"):
+        Pose(rigid.root_translation, rot, np.zeros(3))

@@ -144,3 +144,21 @@ def test_flags_round_trip_and_stay_optional(tmp_path):
     (tmp_path / "c.json").write_text(json.dumps(bad))
     with pytest.raises(PosesError, match="c.json"):
         read_poses_json(tmp_path / "c.json")
+
+
+def test_shoulder_shifts_round_trip_and_old_files_read_as_none(tmp_path):
+    seq = _seq()
+    assert np.array_equal(seq.shoulder_shift, np.zeros((12, 2, 3)))
+    p = write_poses_json(tmp_path / "rigid.json", seq)
+    assert "shoulder_shift" not in json.loads(p.read_text())      # files without a girdle stay as they were
+    assert np.array_equal(read_poses_json(p).shoulder_shift, np.zeros((12, 2, 3)))
+    shift = np.random.default_rng(2).normal(scale=0.03, size=(12, 2, 3))
+    moved = PoseSequence(seq.frames, seq.root_translation, seq.rotations, seq.confidence, fps=seq.fps,
+                         shoulder_shift=shift)
+    back = read_poses_json(write_poses_json(tmp_path / "girdle.json", moved))
+    np.testing.assert_array_equal(back.shoulder_shift, shift)
+    np.testing.assert_array_equal(back.pose(4).shoulder_shift, shift[4])
+    again = PoseSequence.from_poses([back.pose(i) for i in range(12)], frames=back.frames)
+    np.testing.assert_array_equal(again.shoulder_shift, shift)
+    with pytest.raises(PosesError, match="shoulder_shift must be"):
+        PoseSequence(seq.frames, seq.root_translation, seq.rotations, None, shoulder_shift=shift[:, :1])

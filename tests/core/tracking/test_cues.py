@@ -246,3 +246,24 @@ def test_motion_residue_is_lowest_at_the_true_pose(scene):
     # and Gauss-Newton on it from the pose at t moves towards t+1
     moved = solve_pose(model, poses[0], [term], poses[0], cfg, 5)
     assert _mean_joint_error_mm(model, moved, poses[2]) < 0.6 * _mean_joint_error_mm(model, poses[0], poses[2])
+
+
+def test_with_the_girdle_the_silhouettes_raise_a_shoulder_and_without_it_they_cannot(scene):
+    model, poses, rig = scene
+    shift = np.array([[0.0, 0.0, 0.05], [0.0, 0.0, 0.0]])        # the right shoulder 5 cm up
+    truth = type(poses[6])(poses[6].root_translation, poses[6].rotations, shift)
+    imgs, masks = _render(rig, model, truth)
+    arm = [3, 4, 5]                                              # right shoulder, elbow, wrist
+    J_true = model.joints(truth)[arm]
+    out = {}
+    for girdle in (False, True):
+        cfg = TrackingConfig(cues=("silhouette",), work_scale=1.0, prior_weight=0.0, shoulder_girdle=girdle)
+        fixed, conf = Tracker(model, rig, cfg).refine(poses[6], imgs, masks, iterations=8)
+        out[girdle] = (fixed, 1000 * np.linalg.norm(model.joints(fixed)[arm] - J_true, axis=1).mean())
+    rigid, free = out[False][0], out[True][0]
+    assert np.array_equal(rigid.shoulder_shift, np.zeros((2, 3)))
+    # the free girdle finds most of the rise (its prior about the rest holds some back),
+    # on the right side only, and the arm's joints come within a centimetre
+    assert 0.03 < free.shoulder_shift[0, 2] < 0.06, free.shoulder_shift
+    assert np.abs(free.shoulder_shift[1]).max() < 0.015, free.shoulder_shift
+    assert out[True][1] < 10 < out[False][1], (out[True][1], out[False][1])
