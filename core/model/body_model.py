@@ -489,18 +489,12 @@ class BodyModel:
         o[:, 0] = tr + self._offsets[0]
         shift = None if shoulder_shift is None else \
             np.asarray(shoulder_shift, dtype=np.float64).reshape(-1, 2, 3)
-        if shift is not None and not np.any(shift):
-            shift = None                            # the rigid trunk, computed as it always was
         for i in range(1, _N):
             p = PARENTS[i]
             W[:, i] = W[:, p] @ local[:, i]
-            off = self._offsets[i]
-            if shift is not None and i in SHOULDER_SEGMENTS:
-                off = off + shift[:, SHOULDER_SEGMENTS.index(i)]
-            if off.ndim == 2:                                  # (B, 3): a shifted shoulder
-                o[:, i] = o[:, p] + np.einsum("bij,bj->bi", W[:, p], off)
-            else:
-                o[:, i] = o[:, p] + W[:, p] @ off
+            o[:, i] = o[:, p] + W[:, p] @ self._offsets[i]
+            if shift is not None and i in SHOULDER_SEGMENTS:   # the girdle moves the shoulder
+                o[:, i] += np.einsum("bij,bj->bi", W[:, p], shift[:, SHOULDER_SEGMENTS.index(i)])
         T = np.zeros((B, _N, 4, 4))
         T[:, :, :3, :3] = W
         T[:, :, :3, 3] = o

@@ -197,14 +197,14 @@ def solve_pose(model: BodyModel, pose: Pose, terms, ref: Pose, cfg: TrackingConf
     sd = np.tile([cfg.shoulder_shift_lateral_sd_m, cfg.shoulder_shift_forward_sd_m, cfg.shoulder_shift_sd_m], 2)
     rest_w2 = 1.0 / sd ** 2
     for _ in range(iterations):
-        posed = PosedModel.of(model, pose)
+        posed = PosedModel.of(model, pose, P)
         H = np.zeros((P, P))
         g = np.zeros(P)
         for t in terms:
             r, J = t.residuals(posed)
             if r.size == 0:
                 continue
-            if J.shape[1] != P:
+            if J.shape[1] != P:              # a term that writes all N_PARAMS columns itself
                 J = np.ascontiguousarray(J[:, :P])
             a = np.abs(r)
             w = np.where(a <= t.huber, 1.0, t.huber / np.maximum(a, 1e-12))

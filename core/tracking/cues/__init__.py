@@ -133,15 +133,21 @@ class PosedModel:
     pose : Pose
     T : (15, 4, 4) array
         Segment frame -> world transforms.
+    n_params : int
+        Columns of the Jacobians (:data:`N_PARAMS`, or :data:`N_ROT_END` without the
+        shoulder shifts).
     """
 
     model: BodyModel
     pose: Pose
     T: np.ndarray
+    n_params: int = N_PARAMS
 
     @classmethod
-    def of(cls, model: BodyModel, pose: Pose) -> "PosedModel":
-        return cls(model, pose, model.forward_kinematics(pose))
+    def of(cls, model: BodyModel, pose: Pose, n_params: int = N_PARAMS) -> "PosedModel":
+        """``n_params``: the Jacobians' columns, :data:`N_PARAMS`, or :data:`N_ROT_END`
+        to leave out the shoulder shifts (a solve without the girdle)."""
+        return cls(model, pose, model.forward_kinematics(pose), int(n_params))
 
     def world(self, segment_n, local_n3) -> np.ndarray:
         """(N, 3) world positions (metres) of points given in their segments' frames."""
@@ -160,15 +166,15 @@ class PosedModel:
         Returns
         -------
         X : (N, 3) array, metres
-        dX : (N, 3, 54) array: metres per metre (translation, shoulder shifts) or per
-            radian (rotations).
+        dX : (N, 3, n_params) array: metres per metre (translation, shoulder shifts) or
+            per radian (rotations).
         """
         s = np.asarray(segment_n, dtype=np.int64)
         N = len(s)
         if N < _GROUPED_MIN_POINTS:
             return self.world_jacobian_reference(s, local_n3)
         X = self.world(s, local_n3)
-        dX = np.zeros((N, 3, N_PARAMS))
+        dX = np.zeros((N, 3, self.n_params))
         dX[:, 0, 0] = dX[:, 1, 1] = dX[:, 2, 2] = 1.0
         # the chain's segments, grouped by how many distinct ones it has: (segment, joint)
         # pairs of the padded table write the same column twice (same value), so only the
@@ -188,7 +194,8 @@ class PosedModel:
                 dX[r, 0, col] = ay[:, c] * dz[:, c] - az[:, c] * dy[:, c]
                 dX[r, 1, col] = az[:, c] * dx[:, c] - ax[:, c] * dz[:, c]
                 dX[r, 2, col] = ax[:, c] * dy[:, c] - ay[:, c] * dx[:, c]
-        _add_shoulder_columns(dX, s, W[0])
+        if self.n_params > N_ROT_END:
+            _add_shoulder_columns(dX, s, W[0])
         return X, dX
 
     def world_jacobian_reference(self, segment_n, local_n3) -> tuple[np.ndarray, np.ndarray]:
@@ -197,7 +204,7 @@ class PosedModel:
         s = np.asarray(segment_n, dtype=np.int64)
         X = self.world(s, local_n3)
         N = len(s)
-        dX = np.zeros((N, 3, N_PARAMS))
+        dX = np.zeros((N, 3, self.n_params))
         dX[:, 0, 0] = dX[:, 1, 1] = dX[:, 2, 2] = 1.0
         if N == 0:
             return X, dX
@@ -212,10 +219,11 @@ class PosedModel:
         cr = np.stack([ay * dz - az * dy, az * dx - ax * dz, ax * dy - ay * dx], axis=2)  # (N, C, 3 coords, 3 k)
         cols = 3 + 3 * cj[:, :, None] + np.arange(3)        # (N, C, 3 k)
         # flat index of (n, coord, col) in dX, for every (n, C, coord, k)
-        flat = ((np.arange(N)[:, None, None, None] * 3 + np.arange(3)[None, None, :, None]) * N_PARAMS
+        flat = ((np.arange(N)[:, None, None, None] * 3 + np.arange(3)[None, None, :, None]) * self.n_params
                 + cols[:, :, None, :])
         dX.reshape(-1)[flat.reshape(-1)] = cr.reshape(-1)
-        _add_shoulder_columns(dX, s, W[0])
+        if self.n_params > N_ROT_END:
+            _add_shoulder_columns(dX, s, W[0])
         return X, dX
 
 
@@ -390,9 +398,7 @@ def apply_increment(pose: Pose, delta_p) -> Pose:
     tr = pose.root_translation + d[:3]
     rot = (Rotation.from_rotvec(np.array(pose.rotations))
            * Rotation.from_rotvec(d[3:N_ROT_END].reshape(-1, 3))).as_rotvec()
-    shift = pose.shoulder_shift + d[N_ROT_END:N_PARAMS].reshape(-1, 3) if d.size > N_ROT_END \
-        else pose.shoulder_shift
-    return Pose(tr, rot, shift)
+    return Pose(tr, rot, pose.shoulder_shift + d[N_ROT_END:N_PARAMS].reshape(-1, 3))
 
 
 # ---------------------------------------------------------------------- frame data

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from mocap.core.model.anthropometry import default_model
-from mocap.core.tracking.cues import (N_PARAMS, Cue, CueTerm, PosedModel, RigProjector, apply_increment,
+from mocap.core.tracking.cues import (N_PARAMS, N_ROT_END, Cue, CueTerm, PosedModel, RigProjector, apply_increment,
                                       available_cues, make_cue, project_jacobian, register_cue)
 from mocap.core.tracking.cues import _REGISTRY
 from mocap.core.tracking.cues.displacement import fit_affine_motion
@@ -129,6 +129,11 @@ def test_grouped_world_jacobian_equals_the_reference_scatter(scene):
         X, dX = pm.world_jacobian(seg, loc)
         Xr, dXr = pm.world_jacobian_reference(seg, loc)
         assert np.array_equal(X, Xr) and np.array_equal(dX, dXr)
+        # without the shoulder shifts (a solve with no girdle): the same first 48 columns
+        rigid = PosedModel.of(model, poses[7], N_ROT_END)
+        for fn in (rigid.world_jacobian, rigid.world_jacobian_reference):
+            _, d48 = fn(seg, loc)
+            assert d48.shape == (n, 3, N_ROT_END) and np.array_equal(d48, dX[:, :, :N_ROT_END])
 
 
 def test_pinhole_fast_path_gives_the_distortion_formulas_pixels(scene):
