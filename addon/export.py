@@ -26,6 +26,7 @@ import bpy
 from ..core.animation.blender_convert import bvh_z_up_to_y_up
 from ..core.errors import MocapError
 from ..core.io.joints import atomic_write_text
+from .handlers import refresh_context_owner
 
 __all__ = ["export_glb", "export_fbx", "export_bvh", "export_iter", "FORMATS"]
 
@@ -64,6 +65,7 @@ class _Selection:
 
 def _run(what: str, path: Path, op, **kw) -> None:
     """Run an exporter operator; its failure becomes a MocapError naming the file."""
+    refresh_context_owner()
     try:
         res = op(**kw)
     except RuntimeError as exc:
@@ -79,11 +81,10 @@ def _release_gltf_caches() -> int:
     attributes of the functions themselves (``__cache``, ``__export_settings``, the
     driver-discovery cache) and leaves them filled after an export.  They hold Python
     wrappers of Blender data (objects, bones, the scene), and being reachable from the
-    modules no ``gc.collect()`` frees them.  Once the scene is replaced
-    (``read_homefile``, ``open_mainfile``) those wrappers point at freed data, and the
-    next export that overwrites the cache can crash Blender (a segfault CI saw in a
-    headless bake that exports glTF twice).  Emptying them right after each export, while
-    the data still exists, removes the stale references.
+    modules no ``gc.collect()`` frees them: once the scene is replaced
+    (``read_homefile``, ``open_mainfile``) they wrap freed data until the next export
+    drops them, and bpy 4.2 has crashed deallocating such wrappers.  Emptying the caches
+    right after each export, while the data still exists, frees them safely.
     """
     emptied = 0
     for name, module in list(sys.modules.items()):

@@ -99,7 +99,7 @@ def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_pat
     from ..core.io.calibration import read_calibration
     from ..core.model.poses import read_poses_json
     from ..core.io.take import open_take
-    from . import armature, bake, export, retarget_ops, rig_import
+    from . import armature, bake, export, handlers, retarget_ops, rig_import
 
     outputs = tuple(outputs)
     bad = [o for o in outputs if o not in OUTPUTS]
@@ -136,6 +136,7 @@ def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_pat
         export._release_gltf_caches()
         gc.collect()
         bpy.ops.wm.read_homefile(use_empty=True)
+        handlers.refresh_context_owner()
     context = bpy.context
     scene = context.scene
     cams = []

@@ -106,8 +106,7 @@ def _gltf_cache_attributes():
 
 def test_glb_export_leaves_no_stale_exporter_cache(ext, exported):
     """After an export the glTF exporter's module-level caches are empty: left filled they
-    hold wrappers of Blender data that a new scene frees, and bpy 4.2 crashed on them in
-    the next export (CI's segfault in a headless bake exporting twice)."""
+    hold wrappers of Blender data that a new scene frees, until the next export drops them."""
     import bpy
 
     found, filled = _gltf_cache_attributes()
@@ -124,6 +123,38 @@ def test_glb_export_leaves_no_stale_exporter_cache(ext, exported):
     assert ext.export.export_glb(bpy.context, out, arm, mesh) == out
     assert out.stat().st_size > 1000
     assert _gltf_cache_attributes()[1] == []
+
+
+def test_exports_after_the_context_owner_scene_is_freed(ext, scene, tmp_path):
+    """bpy 4.2: reading ``context.layer_collection`` (Rigify's generator does) makes the scene
+    the owner of ``bpy.context``; after ``read_homefile`` that owner is freed memory, and the
+    glTF exporter's ``context.window.scene = ...`` tagged it: CI's segfault in the add-on
+    tests after the Rigify fixture.  The add-on re-points the owner at the live scene after
+    every file load, and each export does too (a headless bake need not register the add-on)."""
+    import bpy
+
+    bpy.context.layer_collection  # noqa: B018 -- the 4.2 side effect under test
+    owner = bpy.context.id_data
+    assert owner is None or owner.as_pointer() == bpy.context.scene.as_pointer()
+    bpy.ops.wm.read_homefile(use_empty=True)
+    # the add-on's load_post handler re-pointed the owner at the new scene
+    owner = bpy.context.id_data
+    assert owner is None or owner.as_pointer() == bpy.context.scene.as_pointer()
+    handlers = ext.mod("addon.handlers")
+    bpy.app.handlers.load_post.remove(handlers._load_post)
+    try:
+        bpy.context.layer_collection  # noqa: B018
+        bpy.ops.wm.read_homefile(use_empty=True)     # (4.2) now the owner dangles: not read here
+    finally:
+        bpy.app.handlers.load_post.append(handlers._load_post)
+    arm, mesh = ext.armature.build_body(bpy.context.scene, ext.anthropometry.default_model(1.7, 1.0))
+    for fmt, write in (("glb", ext.export.export_glb), ("fbx", ext.export.export_fbx)):
+        out = write(bpy.context, tmp_path / f"a.{fmt}", arm, mesh)
+        assert out.stat().st_size > 1000
+        for struct in (bpy.context, bpy.context.window):
+            owner = struct.id_data
+            assert owner is None or owner.as_pointer() in (bpy.context.scene.as_pointer(),
+                                                           bpy.context.window_manager.as_pointer())
 
 
 def test_glb_round_trip(exported):
