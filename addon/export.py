@@ -17,8 +17,6 @@ Settings each format needs (see ../shared/BLENDER_NOTES.md, "Export traps"):
 """
 from __future__ import annotations
 
-import gc
-import sys
 from pathlib import Path
 
 import bpy
@@ -74,40 +72,6 @@ def _run(what: str, path: Path, op, **kw) -> None:
         raise MocapError(f"{what} export to {path} failed; see Blender's console")
 
 
-def _release_gltf_caches() -> int:
-    """Empty the glTF exporter's module-level caches; returns how many were emptied.
-
-    Blender 4.2's exporter (``io_scene_gltf2``) memoises its gather functions in
-    attributes of the functions themselves (``__cache``, ``__export_settings``, the
-    driver-discovery cache) and leaves them filled after an export.  They hold Python
-    wrappers of Blender data (objects, bones, the scene), and being reachable from the
-    modules no ``gc.collect()`` frees them: once the scene is replaced
-    (``read_homefile``, ``open_mainfile``) they wrap freed data until the next export
-    drops them, and bpy 4.2 has crashed deallocating such wrappers.  Emptying the caches
-    right after each export, while the data still exists, frees them safely.
-    """
-    emptied = 0
-    for name, module in list(sys.modules.items()):
-        if not name.startswith("io_scene_gltf2") or module is None:
-            continue
-        for value in list(vars(module).values()):
-            for f in (value, getattr(value, "__wrapped__", None)):
-                attrs = getattr(f, "__dict__", None) if callable(f) else None
-                if not attrs:
-                    continue
-                for key in [k for k in attrs if k.endswith(("__cache", "__skdriverdiscover"))]:
-                    if isinstance(attrs[key], dict) and attrs[key]:
-                        attrs[key] = {}
-                        emptied += 1
-                for key in [k for k in attrs if k.endswith(("__export_settings",
-                                                            "__current_armature_uuid"))]:
-                    if attrs[key] is not None:
-                        attrs[key] = None
-                        emptied += 1
-    gc.collect()
-    return emptied
-
-
 def _check_dir(path: Path) -> Path:
     path = Path(bpy.path.abspath(str(path)))
     try:
@@ -138,20 +102,17 @@ def export_glb(context, path, arm_obj, mesh_obj=None, *, deform_only: bool = Fal
     ad = arm_obj.animation_data
     anim_name = ad.action.name if ad is not None and ad.action is not None else "Animation"
     with _Selection(context, _with_meshes(arm_obj, mesh_obj)):
-        try:
-            _run("glTF", path, bpy.ops.export_scene.gltf,
-                filepath=str(path), export_format='GLB', use_selection=True,
-                export_yup=True, export_apply=False, export_cameras=False, export_lights=False,
-                export_animations=True, export_animation_mode='ACTIVE_ACTIONS',
-                export_force_sampling=True, export_frame_step=1,
-                export_optimize_animation_size=False, export_optimize_animation_keep_anim_armature=True,
-                export_anim_slide_to_zero=False, export_negative_frame='SLIDE',
-                export_skins=True, export_def_bones=deform_only, export_leaf_bone=False,
-                export_reset_pose_bones=True, export_rest_position_armature=True,
-                export_nla_strips_merged_animation_name=anim_name,
-                export_materials='EXPORT', export_extras=False)
-        finally:
-            _release_gltf_caches()
+        _run("glTF", path, bpy.ops.export_scene.gltf,
+            filepath=str(path), export_format='GLB', use_selection=True,
+            export_yup=True, export_apply=False, export_cameras=False, export_lights=False,
+            export_animations=True, export_animation_mode='ACTIVE_ACTIONS',
+            export_force_sampling=True, export_frame_step=1,
+            export_optimize_animation_size=False, export_optimize_animation_keep_anim_armature=True,
+            export_anim_slide_to_zero=False, export_negative_frame='SLIDE',
+            export_skins=True, export_def_bones=deform_only, export_leaf_bone=False,
+            export_reset_pose_bones=True, export_rest_position_armature=True,
+            export_nla_strips_merged_animation_name=anim_name,
+            export_materials='EXPORT', export_extras=False)
     return path
 
 

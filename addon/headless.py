@@ -131,9 +131,7 @@ def bake_take(out_dir, poses_path, *, take_dir=None, calibration=None, model_pat
     if reset:
         # Python's wrappers of the data about to be freed are collected while it still
         # exists: collected later, bpy 4.2's own exporters crashed in the collector
-        # (a segfault while "Garbage-collecting", inside the FBX and glTF exporters);
-        # the glTF exporter's own caches hold such wrappers too (see export.py)
-        export._release_gltf_caches()
+        # (a segfault while "Garbage-collecting", inside the FBX and glTF exporters)
         gc.collect()
         bpy.ops.wm.read_homefile(use_empty=True)
         handlers.refresh_context_owner()

@@ -87,44 +87,6 @@ def _check(exported, importer):
     return worst
 
 
-def _gltf_cache_attributes():
-    """(names of the glTF exporter's cache attributes, those of them still holding data)."""
-    found, filled = [], []
-    for name, module in list(sys.modules.items()):
-        if not name.startswith("io_scene_gltf2") or module is None:
-            continue
-        for key, value in list(vars(module).items()):
-            for f in (value, getattr(value, "__wrapped__", None)):
-                attrs = getattr(f, "__dict__", None) if callable(f) else None
-                for a, v in (attrs or {}).items():
-                    if a.endswith(("__cache", "__export_settings", "__skdriverdiscover")):
-                        found.append(f"{name}.{key}.{a}")
-                        if v:
-                            filled.append(f"{name}.{key}.{a}")
-    return found, filled
-
-
-def test_glb_export_leaves_no_stale_exporter_cache(ext, exported):
-    """After an export the glTF exporter's module-level caches are empty: left filled they
-    hold wrappers of Blender data that a new scene frees, until the next export drops them."""
-    import bpy
-
-    found, filled = _gltf_cache_attributes()
-    if bpy.app.version < (4, 3, 0):
-        # 4.2's exporter memoises on function attributes: the check must see them
-        assert found, "no glTF exporter cache attributes found: the probe is out of date"
-    assert filled == []
-    # and a second export into a fresh scene works after the first one's scene is gone
-    bpy.ops.wm.read_homefile(use_empty=True)
-    scene = bpy.context.scene
-    model = ext.anthropometry.default_model(1.6, 1.0)
-    arm, mesh = ext.armature.build_body(scene, model)
-    out = Path(exported[0]["glb"]).parent / "second.glb"
-    assert ext.export.export_glb(bpy.context, out, arm, mesh) == out
-    assert out.stat().st_size > 1000
-    assert _gltf_cache_attributes()[1] == []
-
-
 def test_exports_after_the_context_owner_scene_is_freed(ext, scene, tmp_path):
     """bpy 4.2: reading ``context.layer_collection`` (Rigify's generator does) makes the scene
     the owner of ``bpy.context``; after ``read_homefile`` that owner is freed memory, and the
